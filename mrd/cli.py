@@ -1,0 +1,205 @@
+"""Shared plumbing for every console script: exit codes, user errors, common options, signals.
+
+Contract of a console script in this project::
+
+    def _main(argv: list[str]) -> int: ...          # returns an EXIT_* code
+    def main(argv=None) -> None:
+        run_cli(_main, "mrd-controller", argv)       # never returns
+
+- A ``UserError`` (bad configuration, bad usage, unusable input file, bus unavailable) is the user's
+  to fix: one line ``prog: error: <message>`` on stderr, no traceback, exit ``err.exit_code``.
+- ``KeyboardInterrupt`` exits 130 quietly (shell convention 128 + SIGINT).
+- Anything else is a bug: traceback on stderr, exit 1.
+
+The exit codes are documented for operators in docs/daemon.md; systemd units use
+``RestartPreventExitStatus=2`` so that a bad configuration is not restarted in a loop.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import sys
+import traceback
+from pathlib import Path
+from typing import TYPE_CHECKING, Callable, Mapping, NoReturn, Sequence, TextIO
+
+if TYPE_CHECKING:  # avoid the import cycle at run time: mrd.config imports UserError from here
+    from mrd.config import Config, Schema
+
+EXIT_OK = 0
+EXIT_FAILURE = 1          # internal error (a bug), or a replay whose outputs do not match the reference
+EXIT_USAGE = 2            # bad command line, bad configuration, unusable input file
+EXIT_UNAVAILABLE = 3      # the CAN bus (or another required device) cannot be opened
+EXIT_INTERRUPTED = 130    # SIGINT / Ctrl-C from a terminal
+
+LOG_LEVELS = ("debug", "info", "warning", "error")
+
+
+class UserError(Exception):
+    """An error the user can fix; its message is one line saying what is wrong and what to do."""
+
+    exit_code: int = EXIT_USAGE
+
+
+class UsageError(UserError):
+    """Bad command-line usage that argparse cannot detect by itself (e.g. conflicting options)."""
+
+
+class InputError(UserError):
+    """An input file that exists but cannot be used (not an MCAP, wrong schema, truncated header...)."""
+
+
+class BusUnavailableError(UserError):
+    """The bus or device cannot be opened (no vcan0, no permission, missing python-can backend).
+
+    Subclass it for transport-specific errors (e.g. ``mrd.wire``'s BusOpenError) so that run_cli maps
+    them to EXIT_UNAVAILABLE; under systemd the unit's Restart=on-failure retries these.
+    """
+
+    exit_code = EXIT_UNAVAILABLE
+
+
+def call_cli(
+    main_fn: Callable[[list[str]], int | None],
+    prog: str,
+    argv: Sequence[str] | None = None,
+    stderr: TextIO | None = None,
+) -> int:
+    """Run ``main_fn(argv)`` and translate its outcome into an exit code (see module docstring).
+
+    ``argv`` defaults to ``sys.argv[1:]``; a ``None`` return from main_fn means EXIT_OK. SystemExit
+    (argparse's own usage errors, --help) passes its code through unchanged.
+    """
+    err = stderr if stderr is not None else sys.stderr
+    args = list(sys.argv[1:] if argv is None else argv)
+    try:
+        rc = main_fn(args)
+        return EXIT_OK if rc is None else int(rc)
+    except SystemExit as e:
+        if e.code is None:
+            return EXIT_OK
+        if isinstance(e.code, int):
+            return e.code
+        print(f"{prog}: error: {e.code}", file=err)
+        return EXIT_USAGE
+    except UserError as e:
+        msg = " ".join(str(e).split()) or type(e).__name__
+        print(f"{prog}: error: {msg}", file=err)
+        return e.exit_code
+    except KeyboardInterrupt:
+        return EXIT_INTERRUPTED
+    except BrokenPipeError:
+        # `mrd-controller --print-config | head`: the reader went away; that is not our failure.
+        # Point stdout at /dev/null so the interpreter's final flush does not raise again.
+        try:
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())
+        except (OSError, ValueError):
+            pass
+        return EXIT_FAILURE
+    except Exception:  # noqa: BLE001 - a bug: show everything
+        traceback.print_exc(file=err)
+        print(f"{prog}: internal error (a bug; the traceback above says where)", file=err)
+        return EXIT_FAILURE
+
+
+def run_cli(
+    main_fn: Callable[[list[str]], int | None],
+    prog: str,
+    argv: Sequence[str] | None = None,
+) -> NoReturn:
+    """``sys.exit(call_cli(main_fn, prog, argv))``: the body of every console script's ``main``."""
+    sys.exit(call_cli(main_fn, prog, argv))
+
+
+def add_common_options(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Add the options every daemon and tool shares; returns ``parser``.
+
+    --config FILE          TOML configuration (args.config: Path | None)
+    --set KEY=VALUE        override one key, repeatable, applied after the file (args.overrides: list)
+    --print-config [FMT]   print the effective configuration (table, toml or json) and exit 0
+    --log-level LEVEL      debug|info|warning|error (args.log_level: str | None, None = not given)
+    """
+    g = parser.add_argument_group("configuration")
+    g.add_argument("--config", metavar="FILE", type=Path, default=None,
+                   help="TOML configuration file (default: built-in defaults only)")
+    g.add_argument("--set", metavar="KEY=VALUE", dest="overrides", action="append", default=[],
+                   help="override one configuration key, e.g. --set control.gain_K=30 (repeatable)")
+    g.add_argument("--print-config", metavar="FORMAT", nargs="?", const="table", default=None,
+                   choices=("table", "toml", "json"),
+                   help="print the effective configuration with the source of each value and exit")
+    g.add_argument("--log-level", choices=LOG_LEVELS, default=None, type=str.lower,
+                   help="stderr log level (default: info)")
+    return parser
+
+
+def load_config(
+    args: argparse.Namespace,
+    schema: "Schema",
+    env: Mapping[str, str] | None = None,
+) -> "Config":
+    """Load ``schema`` from the parsed common options: file, then environment, then --set.
+
+    ``env`` defaults to ``os.environ`` (pass ``{}`` to ignore the environment). Raises ConfigError.
+    """
+    return schema.load(args.config, args.overrides, os.environ if env is None else env)
+
+
+def print_config_if_asked(args: argparse.Namespace, cfg: "Config", out: TextIO | None = None) -> bool:
+    """If --print-config was given, print ``cfg`` in the requested format and return True."""
+    if args.print_config is None:
+        return False
+    import json
+
+    out = out if out is not None else sys.stdout
+    if args.print_config == "toml":
+        out.write(cfg.to_toml())
+    elif args.print_config == "json":
+        out.write(json.dumps(cfg.as_dict(), indent=2, sort_keys=True) + "\n")
+    else:
+        out.write(cfg.format_table() + "\n")
+    out.flush()
+    return True
+
+
+class ShutdownSignals:
+    """SIGTERM/SIGINT request a graceful stop; SIGHUP requests a log rotation.
+
+    Install from the main thread. The handlers only set flags (async-signal safe in Python's sense);
+    the daemon's loop polls ``stop_requested`` and ``take_rotate()`` once per period. A second SIGINT
+    while a stop is already pending raises KeyboardInterrupt, so a hung shutdown can still be broken
+    from a terminal.
+    """
+
+    def __init__(self) -> None:
+        self.stop_requested = False
+        self.stop_signal: int | None = None
+        self._rotate = False
+        self._previous: dict[int, object] = {}
+
+    def install(self) -> "ShutdownSignals":
+        for sig, handler in ((signal.SIGTERM, self._on_stop), (signal.SIGINT, self._on_stop),
+                             (signal.SIGHUP, self._on_hup)):
+            self._previous[sig] = signal.signal(sig, handler)
+        return self
+
+    def restore(self) -> None:
+        """Put back the handlers that were there before install()."""
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)  # type: ignore[arg-type]
+        self._previous.clear()
+
+    def take_rotate(self) -> bool:
+        """True once per SIGHUP received since the last call."""
+        r, self._rotate = self._rotate, False
+        return r
+
+    def _on_stop(self, signum: int, _frame: object) -> None:
+        if self.stop_requested and signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        self.stop_requested = True
+        self.stop_signal = signum
+
+    def _on_hup(self, _signum: int, _frame: object) -> None:
+        self._rotate = True
