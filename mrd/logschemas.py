@@ -1,0 +1,232 @@
+"""JSON Schemas of the MCAP log channels (SPEC section 7).
+
+Every channel is JSON (`json` message encoding) described by a JSON Schema (draft 2020-12, `jsonschema`
+schema encoding), so Foxglove and the standard `mcap` tools open the logs with no extra code.
+
+Contract:
+- `REGISTRY` maps a topic to `(schema_name, schema_dict)`. `mrd.mcaplog.McapLog` accepts a message only
+  for a topic present here at the time of the `write()` call. Other modules add channels at import or
+  run time with `register_topic()`; re-registering a topic with a different schema is an error.
+- `SCHEMAS` maps a schema name to its schema dict; each schema's `$id` carries its version
+  (`urn:mrd:schema:<name>:<version>`). Bump the version when a field changes meaning or type.
+- The fields listed as `required` are the contract with replay and tools; extra fields are allowed
+  (`additionalProperties: true`) except on `can.frame`, whose shape is fixed.
+- Floats may be `null`: the writer stores NaN and infinities as `null`, since JSON has no such values.
+- Units are SI and named in the field (`_m`, `_mps`, `_n`, `_a`, `_s`, `_ns`).
+- `mrd.step.timing` groups every wall-clock field, so replay drops it in one go; nothing else in a
+  step depends on the wall clock.
+"""
+
+from __future__ import annotations
+
+import copy
+from typing import Any
+
+SCHEMA_VERSION = 1
+_DRAFT = "https://json-schema.org/draft/2020-12/schema"
+
+# Float fields accept null: NaN/inf are logged as null (JSON has no NaN).
+NUM: dict[str, Any] = {"type": ["number", "null"]}
+INT: dict[str, Any] = {"type": "integer"}
+BOOL: dict[str, Any] = {"type": "boolean"}
+STR: dict[str, Any] = {"type": "string"}
+
+
+def _vec(n: int, description: str) -> dict[str, Any]:
+    return {"type": "array", "items": NUM, "minItems": n, "maxItems": n, "description": description}
+
+
+def _num(description: str) -> dict[str, Any]:
+    return {**NUM, "description": description}
+
+
+def _int(description: str, minimum: int | None = None) -> dict[str, Any]:
+    d: dict[str, Any] = {**INT, "description": description}
+    if minimum is not None:
+        d["minimum"] = minimum
+    return d
+
+
+def _schema(name: str, description: str, properties: dict[str, Any], required: list[str],
+            additional: bool = True) -> dict[str, Any]:
+    return {
+        "$schema": _DRAFT,
+        "$id": f"urn:mrd:schema:{name}:{SCHEMA_VERSION}",
+        "title": name,
+        "description": description,
+        "type": "object",
+        "properties": properties,
+        "required": required,
+        "additionalProperties": additional,
+    }
+
+
+CAN_FRAME = _schema(
+    "can.frame",
+    "One classical CAN or CAN FD frame as seen on the bus (received or sent).",
+    {
+        "timestamp_s": {"type": "number", "description": "bus/host timestamp of the frame, s (python-can "
+                        "Message.timestamp; epoch seconds on most interfaces)"},
+        "arbitration_id": {"type": "integer", "minimum": 0, "maximum": 0x1FFFFFFF},
+        "is_extended": {**BOOL, "description": "29-bit identifier"},
+        "is_rx": {**BOOL, "description": "true: received by the logging process; false: sent by it"},
+        "dlc": {"type": "integer", "minimum": 0, "maximum": 64},
+        "data": {"type": "string", "pattern": "^([0-9a-f]{2})*$", "description": "payload bytes, lower-case hex"},
+        "channel": {"type": ["string", "null"], "description": "bus channel name, e.g. vcan0"},
+        "is_remote": BOOL,
+        "is_error": BOOL,
+        "is_fd": BOOL,
+        "bitrate_switch": BOOL,
+    },
+    ["timestamp_s", "arbitration_id", "is_extended", "is_rx", "dlc", "data"],
+    additional=False,
+)
+
+SAMPLE = _schema(
+    "mrd.sample",
+    "A complete decoded sensor sample (DamperSensors + BodySensors with the same counter), SI units.",
+    {
+        "counter": _int("sample alive counter shared by both sensor frames", 0),
+        "z_def_m": _num("piston displacement z_def, m"),
+        "v_def_mps": _num("piston velocity v_def, m/s"),
+        "f_d_n": _num("damper force F_d from the load cell, N"),
+        "z_s_m": _num("body displacement z_s, m"),
+        "dz_s_mps": _num("body velocity dz_s/dt, m/s"),
+        "i_meas_a": _num("measured coil current, A"),
+    },
+    ["counter", "z_def_m", "v_def_mps", "f_d_n", "z_s_m", "dz_s_mps", "i_meas_a"],
+)
+
+STEP = _schema(
+    "mrd.step",
+    "One controller step. Everything outside `timing` is a deterministic function of the inputs "
+    "(replay compares it); `timing` holds the wall-clock fields replay ignores.",
+    {
+        "step": _int("controller step index since start", 0),
+        "counter": _int("sample counter this step answers", 0),
+        "s1": _num("sliding variable s1 = Lambda x1 + x2, m/s"),
+        "current_cmd_a": _num("commanded coil current after saturation and rate limit, A"),
+        "current_applied_a": _num("applied/measured coil current used in the regressors, A"),
+        "theta_hat": _vec(3, "damper estimate [y_I N/A, c0 Ns/m, k0 N/m]"),
+        "Theta_hat": _vec(4, "control estimate [W1_1, W1_2, W1_3, W2]"),
+        "excitation": _num("smallest eigenvalue of the damper estimator's M"),
+        "excitation_control": _num("smallest eigenvalue of the control law's M1"),
+        "frozen_damper": {**BOOL, "description": "damper adaptation frozen (low excitation)"},
+        "frozen_control": {**BOOL, "description": "control adaptation frozen"},
+        "mode": {"type": ["string", "integer"], "description": "controller mode (e.g. adaptive, passive, skyhook)"},
+        "state": {"type": ["string", "integer"], "description": "daemon state (e.g. run, safe)"},
+        "timing": {
+            "type": "object",
+            "description": "wall-clock fields; replay ignores this object",
+            "properties": {
+                "t_rx_ns": _int("host time the sample was complete, ns"),
+                "compute_ns": _int("time spent in the step, ns"),
+                "latency_ns": _int("sample complete -> command sent, ns"),
+            },
+            "additionalProperties": True,
+        },
+    },
+    ["step", "counter", "s1", "current_cmd_a", "current_applied_a", "theta_hat", "Theta_hat",
+     "excitation", "excitation_control", "frozen_damper", "frozen_control", "mode", "state"],
+)
+
+EVENT = _schema(
+    "mrd.event",
+    "A discrete event: fault, state change, log rotation, dropped log messages, ...",
+    {
+        "level": {"enum": ["debug", "info", "warning", "error", "critical"]},
+        "kind": {**STR, "description": "e.g. fault, state, rotation, log_drop, start, stop"},
+        "code": {"type": ["string", "integer"], "description": "machine-readable code, e.g. fault bit name"},
+        "message": STR,
+        "counters": {"type": "object", "additionalProperties": {"type": ["number", "null"]},
+                     "description": "counters relevant to the event"},
+    },
+    ["level", "kind", "code", "message"],
+)
+
+PLANT_TRUTH = _schema(
+    "mrd.plant_truth",
+    "Plant ground truth at the end of one 1 ms period.",
+    {
+        "t_s": _num("plant time, s"),
+        "x": _vec(4, "state [z_s m, dz_s m/s, z_us m, dz_us m/s]"),
+        "z_r_m": _num("road height, m"),
+        "dz_r_mps": _num("road height rate, m/s"),
+        "z_def_m": _num("deflection z_s - z_us, m"),
+        "v_def_mps": _num("deflection velocity, m/s"),
+        "f_mr_n": _num("true MR damper force, N"),
+        "tyre_load_n": _num("dynamic tyre load F_t + F_b, N"),
+        "current_applied_a": _num("coil current applied to the damper, A"),
+        "current_cmd_a": _num("last commanded current received, A"),
+    },
+    ["t_s", "x", "z_r_m", "dz_r_mps", "z_def_m", "v_def_mps", "f_mr_n", "tyre_load_n",
+     "current_applied_a", "current_cmd_a"],
+)
+
+STATUS = _schema(
+    "mrd.status",
+    "Periodic process status (e.g. 10 Hz): state, fault bits, timing percentiles, counters.",
+    {
+        "state": {"type": ["string", "integer"]},
+        "faults": _int("fault bits (see the DBC's ControllerStatus)", 0),
+        "timing": {"type": "object", "additionalProperties": {"type": ["number", "null"]},
+                   "description": "percentiles, e.g. latency_p50_us, latency_p99_us, lag_max_us"},
+        "counters": {"type": "object", "additionalProperties": {"type": ["number", "null"]}},
+    },
+    ["state", "faults"],
+)
+
+SCHEMAS: dict[str, dict[str, Any]] = {
+    s["title"]: s for s in (CAN_FRAME, SAMPLE, STEP, EVENT, PLANT_TRUTH, STATUS)
+}
+
+TOPIC_CAN_RX = "/can/rx"
+TOPIC_CAN_TX = "/can/tx"
+TOPIC_SAMPLE = "/controller/sample"
+TOPIC_STEP = "/controller/step"
+TOPIC_STATUS = "/controller/status"
+TOPIC_EVENTS = "/events"
+TOPIC_TRUTH = "/plant/truth"
+
+#: topic -> (schema_name, schema). Mutate only through register_topic().
+REGISTRY: dict[str, tuple[str, dict[str, Any]]] = {
+    TOPIC_CAN_RX: ("can.frame", CAN_FRAME),
+    TOPIC_CAN_TX: ("can.frame", CAN_FRAME),
+    TOPIC_SAMPLE: ("mrd.sample", SAMPLE),
+    TOPIC_STEP: ("mrd.step", STEP),
+    TOPIC_EVENTS: ("mrd.event", EVENT),
+    TOPIC_TRUTH: ("mrd.plant_truth", PLANT_TRUTH),
+    TOPIC_STATUS: ("mrd.status", STATUS),
+}
+
+
+def register_topic(topic: str, schema_name: str, schema: dict[str, Any] | None = None) -> None:
+    """Make `topic` loggable with the JSON Schema `schema` named `schema_name`.
+
+    `schema` may be omitted when `schema_name` is already known (e.g. a second `can.frame` topic).
+    Idempotent for an identical registration; raises ValueError (one line) when the topic is already
+    registered with another schema, when the schema name is unknown and no schema is given, or when
+    the topic does not start with "/".
+    """
+    if not topic.startswith("/"):
+        raise ValueError(f"log topic {topic!r} must start with '/', e.g. '/plant/road'")
+    if schema is None:
+        if schema_name not in SCHEMAS:
+            raise ValueError(f"schema {schema_name!r} for topic {topic!r} is unknown: pass the schema dict")
+        schema = SCHEMAS[schema_name]
+    elif schema_name in SCHEMAS and SCHEMAS[schema_name] != schema:
+        raise ValueError(f"schema name {schema_name!r} is already registered with a different schema; "
+                         "choose another name or bump its version in the name")
+    old = REGISTRY.get(topic)
+    if old is not None and (old[0] != schema_name or old[1] != schema):
+        raise ValueError(f"log topic {topic!r} is already registered with schema {old[0]!r}")
+    SCHEMAS.setdefault(schema_name, schema)
+    REGISTRY[topic] = (schema_name, schema)
+
+
+def schema_for(topic: str) -> dict[str, Any]:
+    """Return a deep copy of the JSON Schema of `topic`; KeyError (one line) when it is not registered."""
+    try:
+        return copy.deepcopy(REGISTRY[topic][1])
+    except KeyError:
+        raise KeyError(f"log topic {topic!r} is not registered; see mrd.logschemas.register_topic") from None
