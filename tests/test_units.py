@@ -1,0 +1,123 @@
+"""deploy/: the systemd units and networkd files.
+
+Guards: the keys the daemons rely on (Type=notify + WatchdogSec, since they send READY=1 and
+WATCHDOG=1 via mrd.sdnotify; Restart=on-failure but not for exit 2, see mrd.cli exit codes; the
+console-script names of pyproject.toml in ExecStart). When `systemd-analyze` is installed (Debian
+package `systemd`), `systemd-analyze verify` also checks every unit, with ExecStart pointed at a
+stub executable of the same name, since the real /opt/mrd/venv is not installed here.
+"""
+from __future__ import annotations
+
+import configparser
+import shutil
+import subprocess
+import tomllib
+from pathlib import Path
+
+import pytest
+
+DEPLOY = Path(__file__).resolve().parent.parent / "deploy"
+ROOT = DEPLOY.parent
+DAEMONS = {"mrd-controller.service": ("mrd-controller", "/etc/mrd/controller.toml"),
+           "mrd-plant.service": ("mrd-plant", "/etc/mrd/plant.toml")}
+
+
+def parse_unit(path: Path) -> dict[str, dict[str, list[str]]]:
+    """{section: {key: [values in order]}}: systemd allows repeated keys (ExecStart= of oneshots)."""
+    units: dict[str, dict[str, list[str]]] = {}
+    section = None
+    for n, raw in enumerate(path.read_text().splitlines(), 1):
+        line = raw.strip()
+        if not line or line[0] in "#;":
+            continue
+        if line.startswith("[") and line.endswith("]"):
+            section = units.setdefault(line[1:-1], {})
+            continue
+        assert section is not None and "=" in line, f"{path.name}:{n}: not 'Key=value': {raw!r}"
+        key, value = line.split("=", 1)
+        section.setdefault(key.strip(), []).append(value.strip())
+    return units
+
+
+def one(unit: dict, section: str, key: str) -> str:
+    values = unit.get(section, {}).get(key)
+    assert values, f"[{section}] {key}= missing"
+    return values[-1]
+
+
+@pytest.mark.parametrize("name", sorted(DAEMONS))
+def test_daemon_unit_has_required_keys(name):
+    unit = parse_unit(DEPLOY / name)
+    binary, config = DAEMONS[name]
+    svc = unit["Service"]
+    assert one(unit, "Service", "Type") == "notify"
+    assert one(unit, "Service", "NotifyAccess") == "main"
+    assert one(unit, "Service", "WatchdogSec").endswith("s")
+    assert one(unit, "Service", "Restart") == "on-failure"
+    assert "2" in one(unit, "Service", "RestartPreventExitStatus").split()
+    assert one(unit, "Service", "KillSignal") == "SIGTERM"
+    assert "HUP" in one(unit, "Service", "ExecReload")
+    assert one(unit, "Service", "EnvironmentFile") == f"-/etc/default/{binary}"
+    exec_start = svc["ExecStart"]
+    assert len(exec_start) == 1
+    argv = exec_start[0].split()
+    assert Path(argv[0]).name == binary and argv[0].startswith("/")
+    assert argv[1:3] == ["--config", config]
+    assert "sys-subsystem-net-devices-vcan0.device" in one(unit, "Unit", "Requires").split()
+    after = one(unit, "Unit", "After").split()
+    assert "sys-subsystem-net-devices-vcan0.device" in after and "mrd-vcan.service" in after
+    assert one(unit, "Install", "WantedBy") == "multi-user.target"
+    # the real-time options are there, commented, for the operator to switch on
+    text = (DEPLOY / name).read_text()
+    for opt in ("CPUSchedulingPolicy=fifo", "CPUSchedulingPriority=", "CPUAffinity=", "LimitRTPRIO=",
+                "LimitMEMLOCK="):
+        assert f"#{opt}" in text, opt
+
+
+def test_binaries_match_console_scripts():
+    scripts = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["scripts"]
+    for binary, _ in DAEMONS.values():
+        assert binary in scripts, f"{binary} is in a unit but not in [project.scripts]"
+
+
+def test_vcan_oneshot_and_networkd_files():
+    unit = parse_unit(DEPLOY / "mrd-vcan.service")
+    assert one(unit, "Service", "Type") == "oneshot"
+    assert one(unit, "Service", "RemainAfterExit") == "yes"
+    starts = " ; ".join(unit["Service"]["ExecStart"])
+    assert "ip link add dev vcan0 type vcan" in starts and "ip link set up dev vcan0" in starts
+    netdev = configparser.ConfigParser(strict=False, interpolation=None)
+    netdev.optionxform = str  # keep key case
+    netdev.read(DEPLOY / "vcan0.netdev")
+    assert dict(netdev["NetDev"]) == {"Name": "vcan0", "Kind": "vcan"}
+    network = parse_unit(DEPLOY / "vcan0.network")
+    assert one(network, "Match", "Name") == "vcan0"
+    assert one(network, "Link", "RequiredForOnline") == "no"
+
+
+def test_env_files_are_comment_only_or_key_value():
+    for binary, _ in DAEMONS.values():
+        for n, raw in enumerate((DEPLOY / f"{binary}.default").read_text().splitlines(), 1):
+            line = raw.strip()
+            assert not line or line.startswith("#") or "=" in line, f"{binary}.default:{n}"
+
+
+@pytest.mark.skipif(shutil.which("systemd-analyze") is None,
+                    reason="systemd-analyze not installed (Debian package 'systemd')")
+def test_systemd_analyze_verify(tmp_path):
+    stub_dir = tmp_path / "bin"
+    stub_dir.mkdir()
+    units = []
+    for path in sorted(DEPLOY.glob("*.service")):
+        text = path.read_text()
+        for binary, _ in DAEMONS.values():
+            stub = stub_dir / binary
+            stub.write_text("#!/bin/sh\nexit 0\n")
+            stub.chmod(0o755)
+            text = text.replace(f"/opt/mrd/venv/bin/{binary}", str(stub))
+        (tmp_path / path.name).write_text(text)
+        units.append(str(tmp_path / path.name))
+    r = subprocess.run(["systemd-analyze", "verify", "--man=no", *units], capture_output=True,
+                       text=True, timeout=60, cwd=tmp_path)
+    ours = [line for line in (r.stdout + r.stderr).splitlines() if ".service" in line]
+    assert r.returncode == 0 and not ours, r.stdout + r.stderr
