@@ -1,0 +1,64 @@
+"""CRC-8/SAE-J1850 and the project's E2E protection (SPEC section 5).
+
+CRC-8/SAE-J1850: polynomial 0x1D, initial value 0xFF, final XOR 0xFF, no reflection; check value
+0x4B for b"123456789". The E2E CRC of a frame is that CRC over the message's 16-bit data ID (low
+byte first; the ID is not sent) followed by the frame's bytes 0-6; it is stored in byte 7.
+
+Pure functions, no I/O; real-time safe (a 256-entry table, no allocation beyond the result).
+"""
+from __future__ import annotations
+
+POLY = 0x1D
+INIT = 0xFF
+XOR_OUT = 0xFF
+CHECK_VALUE = 0x4B
+
+
+def _make_table(poly: int) -> tuple[int, ...]:
+    table = []
+    for byte in range(256):
+        crc = byte
+        for _ in range(8):
+            crc = ((crc << 1) ^ poly) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
+        table.append(crc)
+    return tuple(table)
+
+
+TABLE: tuple[int, ...] = _make_table(POLY)
+
+
+def crc8_j1850(data: bytes | bytearray | memoryview, crc: int = INIT) -> int:
+    """CRC-8/SAE-J1850 of `data` (final XOR applied). `crc` is the register to start from."""
+    t = TABLE
+    for b in data:
+        crc = t[crc ^ b]
+    return crc ^ XOR_OUT
+
+
+def e2e_register(data_id: int) -> int:
+    """CRC register after the data ID's two bytes (low first): precompute once per message."""
+    if not 0 <= data_id <= 0xFFFF:
+        raise ValueError(f"E2E data ID {data_id} is not a 16-bit value; fix E2E_DataID in the DBC")
+    t = TABLE
+    return t[t[INIT ^ (data_id & 0xFF)] ^ (data_id >> 8)]
+
+
+def e2e_crc(data_id: int, first7: bytes | bytearray | memoryview) -> int:
+    """E2E CRC of a frame: CRC-8/SAE-J1850 over data_id (2 bytes, low first) + bytes 0-6."""
+    return crc8_j1850(first7[:7], e2e_register(data_id))
+
+
+def e2e_crc_from_register(register: int, data: bytes | bytearray | memoryview) -> int:
+    """E2E CRC over bytes 0-6 of `data` starting from a precomputed `e2e_register(data_id)`.
+
+    Hot-path form: unrolled over exactly 7 bytes, `data` must have at least 7 bytes.
+    """
+    t = TABLE
+    c = t[register ^ data[0]]
+    c = t[c ^ data[1]]
+    c = t[c ^ data[2]]
+    c = t[c ^ data[3]]
+    c = t[c ^ data[4]]
+    c = t[c ^ data[5]]
+    c = t[c ^ data[6]]
+    return c ^ XOR_OUT
