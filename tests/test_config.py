@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from mrd import cli
-from mrd.config import Config, ConfigError, Param, Schema
+from mrd.config import ConfigError, Param, Schema
 
 SCHEMA = Schema([
     Param("name", str, "rig", "", "run label"),
@@ -292,3 +292,27 @@ def test_shutdown_signals_flags():
     finally:
         s.restore()
     assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
+
+
+def test_run_cli_in_a_real_process():
+    """The console-script path: one stderr line and exit 2 for a ConfigError, 0 for --help."""
+    import subprocess
+    import sys
+
+    code = ("import argparse, sys\n"
+            "from mrd import cli\n"
+            "from tests.test_config import SCHEMA\n"
+            "def _main(argv):\n"
+            "    args = cli.add_common_options(argparse.ArgumentParser(prog='mrd-x')).parse_args(argv)\n"
+            "    cli.load_config(args, SCHEMA, env={})\n"
+            "    return 0\n"
+            "cli.run_cli(_main, 'mrd-x', sys.argv[1:])\n")
+    root = Path(__file__).resolve().parent.parent
+    r = subprocess.run([sys.executable, "-c", code, "--set", "bus.interface=can"], capture_output=True,
+                       text=True, cwd=root, timeout=30)
+    assert r.returncode == 2 and r.stdout == ""
+    assert r.stderr.splitlines() == ['mrd-x: error: --set: bus.interface = can is not an allowed choice; '
+                                     'allowed: one of "socketcan", "udp_multicast", "virtual"']
+    r = subprocess.run([sys.executable, "-c", code, "--help"], capture_output=True, text=True, cwd=root,
+                       timeout=30)
+    assert r.returncode == 0 and "--print-config" in r.stdout
