@@ -1,0 +1,174 @@
+"""mrd-sim: offline closed-loop simulation, plant and controller core called directly (no bus).
+
+The loop is the same one the rig runs over CAN: sample = plant.measure(); command = core.step(sample);
+plant.advance(command). With `quantize` the samples go through the wire codec (encode, decode), so the
+command sequence equals what a lockstep run over a bus computes for the same scenario.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from mrd.params import CONTROL_PERIOD_S, G_MPS2, PAPER, QuarterCarParams, with_overrides
+from plant_emulator.scenarios import Scenario, ScenarioError, load_scenario
+from service.core import CONTROLLERS, ControllerCore, CoreConfig
+
+
+@dataclass
+class Series:
+    """Time series of one run (one row per control period), for plots and comparisons."""
+
+    t_s: np.ndarray
+    z_s_m: np.ndarray
+    ddz_s_mps2: np.ndarray
+    z_def_m: np.ndarray
+    v_def_mps: np.ndarray
+    f_d_n: np.ndarray
+    tyre_load_n: np.ndarray
+    z_r_m: np.ndarray
+    current_a: np.ndarray
+    theta: np.ndarray         # (n, 3)
+    Theta: np.ndarray         # (n, 4), nan for baselines
+
+
+def metrics(series: Series, params: QuarterCarParams, core: ControllerCore | None = None,
+            theta: tuple | None = None, Theta: tuple | None = None) -> dict:
+    """The figures every tool reports (keys of `mrd-sim --json`)."""
+    d = params.damper
+    th = theta if theta is not None else tuple(series.theta[-1]) if len(series.theta) else (math.nan,) * 3
+    Th = Theta if Theta is not None else tuple(series.Theta[-1]) if len(series.Theta) else ()
+    Th = [float(v) for v in Th if not math.isnan(v)]
+    return {
+        "peak_body_displacement_m": float(np.max(np.abs(series.z_s_m))),
+        "rms_body_acceleration_mps2": float(np.sqrt(np.mean(series.ddz_s_mps2 ** 2))),
+        "max_tyre_load_ratio": float(np.max(np.abs(series.tyre_load_n)) / ((params.m_s + params.m_us) * G_MPS2)),
+        "max_travel_ratio": float(np.max(np.abs(series.z_def_m)) / params.z_max),
+        "damper_estimate": {"y_I": float(th[0]), "c0": float(th[1]), "k0": float(th[2])},
+        "damper_truth": {"y_I": d.y_I, "c0": d.c0, "k0": d.k0},
+        "control_estimate": Th,
+        "control_truth": list(params.control_truth()),
+    }
+
+
+@dataclass
+class SimResult:
+    scenario: Scenario
+    controller: str
+    series: Series
+    metrics: dict
+    commands: list[float]
+    wall_s: float
+    steps: int
+
+    @property
+    def realtime_factor(self) -> float:
+        return self.steps * CONTROL_PERIOD_S / self.wall_s if self.wall_s > 0 else math.inf
+
+
+def run(scenario: Scenario, core_cfg: CoreConfig, period_s: float = CONTROL_PERIOD_S,
+        quantize: Callable | None = None, progress: Callable[[float], None] | None = None) -> SimResult:
+    """Run one scenario closed loop. `quantize(measurement) -> measurement` models the wire."""
+    plant = scenario.make_plant()
+    params = plant.p
+    core = ControllerCore(core_cfg)
+    n = int(round(scenario.duration_s / period_s)) + 1
+    cols = {k: np.empty(n) for k in ("t", "zs", "acc", "zd", "vd", "fd", "tyre", "zr", "cur")}
+    theta = np.empty((n, 3))
+    Theta = np.full((n, 4), np.nan)
+    commands = []
+    t0 = time.perf_counter()
+    report_every = max(1, n // 20)
+    for k in range(n):
+        m = plant.measure()
+        if quantize is not None:
+            m = quantize(m)
+        r = core.step(period_s, m)
+        tr = plant.truth()
+        cols["t"][k] = tr.t_s
+        cols["zs"][k] = tr.x[0]
+        cols["acc"][k] = tr.ddz_s_mps2
+        cols["zd"][k] = tr.z_def_m
+        cols["vd"][k] = tr.v_def_mps
+        cols["fd"][k] = tr.f_mr_n
+        cols["tyre"][k] = tr.tyre_load_n
+        cols["zr"][k] = tr.z_r_m
+        cols["cur"][k] = tr.current_applied_a
+        theta[k] = r.theta
+        if r.Theta:
+            Theta[k] = r.Theta
+        commands.append(r.current_a)
+        plant.advance(period_s, r.current_a)
+        if progress is not None and k % report_every == 0:
+            progress(k / n)
+    wall = time.perf_counter() - t0
+    s = Series(cols["t"], cols["zs"], cols["acc"], cols["zd"], cols["vd"], cols["fd"], cols["tyre"], cols["zr"],
+               cols["cur"], theta, Theta)
+    return SimResult(scenario, core_cfg.controller, s, metrics(s, params), commands, wall, n)
+
+
+def format_summary(res: SimResult) -> str:
+    m = res.metrics
+    sc = res.scenario
+    lines = [f"scenario {sc.name} ({sc.description}), controller {res.controller}, {sc.duration_s:g} s "
+             f"simulated in {res.wall_s:.2f} s ({res.realtime_factor:.1f}x real time)"]
+    if sc.plant != "bench":
+        lines += [
+            f"  peak |z_s|            {m['peak_body_displacement_m']:.4f} m",
+            f"  RMS body acceleration {m['rms_body_acceleration_mps2']:.3f} m/s^2",
+            f"  max tyre-load ratio   {m['max_tyre_load_ratio']:.3f}  (road holding needs < 1)",
+            f"  max travel ratio      {m['max_travel_ratio']:.3f}  (|z_def| / z_max, needs <= 1)",
+        ]
+    de, dt = m["damper_estimate"], m["damper_truth"]
+    lines.append("  damper estimate       " + "  ".join(
+        f"{k}={de[k]:.2f} (truth {dt[k]:.2f}, {100 * (de[k] - dt[k]) / dt[k]:+.3f} %)" for k in ("y_I", "c0", "k0")))
+    if m["control_estimate"]:
+        lines.append("  control estimate      [" + ", ".join(f"{v:.3f}" for v in m["control_estimate"]) + "]  truth ["
+                     + ", ".join(f"{v:.3f}" for v in m["control_truth"]) + "]")
+    return "\n".join(lines)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="mrd-sim", description="Offline closed-loop simulation of the MR-damper "
+                                "quarter car with the paper's adaptive controller (no bus).")
+    p.add_argument("--scenario", default="bump", help="built-in scenario (case1, bump, iso-c, faults) or a TOML "
+                   "scenario file (default: bump)")
+    p.add_argument("--controller", default="adaptive", help=f"one of {', '.join(CONTROLLERS)} (default: adaptive)")
+    p.add_argument("--duration", type=float, default=None, metavar="S", help="override the scenario duration (s)")
+    p.add_argument("--json", action="store_true", help="print one JSON object with the figures")
+    p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        if args.controller not in CONTROLLERS:
+            raise ScenarioError(f"--controller must be one of {', '.join(CONTROLLERS)}, not {args.controller!r}")
+        sc = load_scenario(args.scenario, args.duration)
+    except ScenarioError as exc:
+        print(f"mrd-sim: error: {exc}", file=sys.stderr)
+        return 2
+    show = not args.quiet and sys.stderr.isatty()
+    progress = (lambda f: print(f"\rmrd-sim: {100 * f:5.1f} %", end="", file=sys.stderr)) if show else None
+    res = run(sc, CoreConfig(controller=args.controller), progress=progress)
+    if show:
+        print("\r", end="", file=sys.stderr)
+    if args.json:
+        out = dict(res.metrics, scenario=sc.name, controller=res.controller, duration_s=sc.duration_s,
+                   realtime_factor=round(res.realtime_factor, 2))
+        print(json.dumps(out))
+    else:
+        print(format_summary(res))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,216 @@
+"""Plant cores: the quarter car with the hyperbolic MR damper (SPEC section 2) and a damper test bench.
+
+Contracts (both plants):
+- `measure()` returns the sensors at the current plant time (a `Measurement`, SI units); the damper force
+  is the one produced by the coil current flowing at that instant.
+- `advance(dt_s, current_cmd_a)` integrates over one control period with the commanded current held
+  (zero-order hold, as a coil driver does), optionally through a first-order coil lag.
+- `truth()` returns the ground truth (states, road, tyre load, applied current) for logs.
+Pure: no clock, no I/O; time lives in the plant (`t_s`) and moves only by `advance`. Random sensor noise
+comes from a seeded generator, so a run repeats exactly.
+"""
+from __future__ import annotations
+
+import math
+import random
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+from mrd.params import PAPER, QuarterCarParams
+from plant_emulator.roads import FlatRoad, Road
+
+
+class Measurement(NamedTuple):
+    """One sample of the sensors, field names shared with the wire's Sample."""
+
+    z_def_m: float       # piston displacement z_s - z_us
+    v_def_mps: float     # piston velocity
+    f_d_n: float         # damper force (load cell), positive in compression-resisting sense of SPEC 2
+    z_s_m: float         # body displacement
+    dz_s_mps: float      # body velocity
+    i_meas_a: float      # coil current flowing
+
+
+class Truth(NamedTuple):
+    t_s: float
+    x: tuple[float, float, float, float]   # z_s, dz_s, z_us, dz_us
+    z_r_m: float
+    dz_r_mps: float
+    z_def_m: float
+    v_def_mps: float
+    f_mr_n: float
+    tyre_load_n: float                     # F_t + F_b (dynamic part, 0 at rest)
+    ddz_s_mps2: float                      # body acceleration
+    current_applied_a: float
+    current_cmd_a: float
+
+
+@dataclass
+class SensorNoise:
+    """Seeded white Gaussian noise, standard deviations per sensor (SI). All zero: noise-free."""
+
+    z_def_m: float = 0.0
+    v_def_mps: float = 0.0
+    f_d_n: float = 0.0
+    z_s_m: float = 0.0
+    dz_s_mps: float = 0.0
+    i_meas_a: float = 0.0
+    seed: int = 0
+    _rng: random.Random = field(init=False, repr=False)
+
+    def __post_init__(self):
+        self._rng = random.Random(self.seed)
+        self._sig = (self.z_def_m, self.v_def_mps, self.f_d_n, self.z_s_m, self.dz_s_mps, self.i_meas_a)
+        self.active = any(s > 0 for s in self._sig)
+
+    def apply(self, m: Measurement) -> Measurement:
+        if not self.active:
+            return m
+        g = self._rng.gauss
+        return Measurement(*(v + (g(0.0, s) if s > 0 else 0.0) for v, s in zip(m, self._sig)))
+
+
+def damper_force(p: QuarterCarParams, current_a: float, z_def: float, v_def: float) -> float:
+    """Hyperbolic MR damper force, paper eq. 9-10 (N)."""
+    d = p.damper
+    return d.y_I * current_a * math.tanh(d.c1 * v_def + d.k1 * z_def) + d.c0 * v_def + d.k0 * z_def
+
+
+class CoilLag:
+    """First-order coil current lag, exact over a held command. tau_s = 0 means no lag."""
+
+    def __init__(self, tau_s: float = 0.0, i0_a: float = 0.0):
+        if tau_s < 0:
+            raise ValueError("coil lag time constant must be >= 0")
+        self.tau_s, self.i_a = tau_s, i0_a
+
+    def at(self, i_cmd: float, tau: float) -> float:
+        """Current tau seconds into the period, starting from self.i_a."""
+        if self.tau_s == 0.0:
+            return i_cmd
+        return i_cmd + (self.i_a - i_cmd) * math.exp(-tau / self.tau_s)
+
+
+class QuarterCarPlant:
+    """Quarter car, SPEC section 2, integrated with RK4 over `substeps` equal sub-steps per period."""
+
+    def __init__(self, params: QuarterCarParams = PAPER, road: Road | None = None,
+                 x0: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0),
+                 substeps: int = 1, coil_tau_s: float = 0.0, noise: SensorNoise | None = None):
+        if substeps < 1:
+            raise ValueError("substeps must be >= 1")
+        self.p = params
+        self.road = road or FlatRoad()
+        self.x = tuple(float(v) for v in x0)
+        self.t_s = 0.0
+        self.substeps = substeps
+        self.coil = CoilLag(coil_tau_s)
+        self.noise = noise or SensorNoise()
+        self.i_cmd_a = 0.0
+        p, d = params, params.damper
+        # flattened constants for the hot derivative
+        self._c = (p.m_s, p.m_us, p.k_s, p.k_sn, p.k_t, p.b_f, p.b_e, d.y_I, d.c0, d.k0, d.c1, d.k1)
+
+    # -- model ---------------------------------------------------------------------------------
+    def _deriv(self, x1, x2, x3, x4, zr, dzr, i_a):
+        ms, mus, ks, ksn, kt, bf, be, yI, c0, k0, c1, k1 = self._c
+        zd = x1 - x3
+        vd = x2 - x4
+        f_up = ks * zd + ksn * zd * zd * zd + be * vd + yI * i_a * math.tanh(c1 * vd + k1 * zd) + c0 * vd + k0 * zd
+        f_tyre = kt * (x3 - zr) + bf * (x4 - dzr)
+        return x2, -f_up / ms, x4, (f_up - f_tyre) / mus
+
+    def advance(self, dt_s: float, current_cmd_a: float) -> None:
+        """Integrate one period of dt_s seconds with the commanded current held."""
+        i_cmd = min(max(float(current_cmd_a), 0.0), self.p.i_max)
+        self.i_cmd_a = i_cmd
+        h = dt_s / self.substeps
+        x1, x2, x3, x4 = self.x
+        t0 = self.t_s
+        road, coil, f = self.road.at, self.coil, self._deriv
+        for n in range(self.substeps):
+            ta = n * h
+            t = t0 + ta
+            zr0, dzr0 = road(t)
+            zrm, dzrm = road(t + 0.5 * h)
+            zr1, dzr1 = road(t + h)
+            i0, im, i1 = coil.at(i_cmd, ta), coil.at(i_cmd, ta + 0.5 * h), coil.at(i_cmd, ta + h)
+            a1, a2, a3, a4 = f(x1, x2, x3, x4, zr0, dzr0, i0)
+            hh = 0.5 * h
+            b1, b2, b3, b4 = f(x1 + hh * a1, x2 + hh * a2, x3 + hh * a3, x4 + hh * a4, zrm, dzrm, im)
+            c1, c2, c3, c4 = f(x1 + hh * b1, x2 + hh * b2, x3 + hh * b3, x4 + hh * b4, zrm, dzrm, im)
+            d1, d2, d3, d4 = f(x1 + h * c1, x2 + h * c2, x3 + h * c3, x4 + h * c4, zr1, dzr1, i1)
+            h6 = h / 6.0
+            x1 += h6 * (a1 + 2.0 * (b1 + c1) + d1)
+            x2 += h6 * (a2 + 2.0 * (b2 + c2) + d2)
+            x3 += h6 * (a3 + 2.0 * (b3 + c3) + d3)
+            x4 += h6 * (a4 + 2.0 * (b4 + c4) + d4)
+        coil.i_a = coil.at(i_cmd, dt_s)
+        self.x = (x1, x2, x3, x4)
+        self.t_s = t0 + dt_s
+
+    # -- outputs -------------------------------------------------------------------------------
+    def measure(self) -> Measurement:
+        x1, x2, x3, x4 = self.x
+        zd, vd = x1 - x3, x2 - x4
+        i_a = self.coil.i_a if self.coil.tau_s > 0 else self.i_cmd_a
+        m = Measurement(zd, vd, damper_force(self.p, i_a, zd, vd), x1, x2, i_a)
+        return self.noise.apply(m)
+
+    def truth(self) -> Truth:
+        x1, x2, x3, x4 = self.x
+        zr, dzr = self.road.at(self.t_s)
+        zd, vd = x1 - x3, x2 - x4
+        i_a = self.coil.i_a if self.coil.tau_s > 0 else self.i_cmd_a
+        p = self.p
+        tyre = p.k_t * (x3 - zr) + p.b_f * (x4 - dzr)
+        acc = self._deriv(x1, x2, x3, x4, zr, dzr, i_a)[1]
+        return Truth(self.t_s, self.x, zr, dzr, zd, vd, damper_force(p, i_a, zd, vd), tyre, acc,
+                     i_a, self.i_cmd_a)
+
+
+class DamperBenchPlant:
+    """Damper test bench (paper Case 1): prescribed piston motion z_def = A sin(w t), v_def = A w cos(w t).
+
+    The bench frame holds the damper body still, so the body sensors read 0 and z_us = -z_def.
+    """
+
+    def __init__(self, params: QuarterCarParams = PAPER, amplitude_m: float = 0.1, omega_rad_s: float = 6.0,
+                 coil_tau_s: float = 0.0, noise: SensorNoise | None = None, initial_current_a: float = 0.0,
+                 fixed_current_a: float | None = None):
+        self.p = params
+        # The paper's Case 1 drives the coil at a fixed 2 A from the bench itself: commands are ignored.
+        self.fixed_current_a = fixed_current_a
+        if fixed_current_a is not None:
+            initial_current_a = fixed_current_a
+        self.amplitude_m, self.omega_rad_s = amplitude_m, omega_rad_s
+        self.t_s = 0.0
+        self.coil = CoilLag(coil_tau_s, initial_current_a)
+        self.i_cmd_a = initial_current_a
+        self.noise = noise or SensorNoise()
+
+    def _motion(self, t: float) -> tuple[float, float]:
+        a, w = self.amplitude_m, self.omega_rad_s
+        return a * math.sin(w * t), a * w * math.cos(w * t)
+
+    def advance(self, dt_s: float, current_cmd_a: float) -> None:
+        if self.fixed_current_a is not None:
+            current_cmd_a = self.fixed_current_a
+        i_cmd = min(max(float(current_cmd_a), 0.0), self.p.i_max)
+        self.i_cmd_a = i_cmd
+        self.coil.i_a = self.coil.at(i_cmd, dt_s)
+        self.t_s += dt_s
+
+    def _current(self) -> float:
+        return self.coil.i_a if self.coil.tau_s > 0 else self.i_cmd_a
+
+    def measure(self) -> Measurement:
+        zd, vd = self._motion(self.t_s)
+        i_a = self._current()
+        return self.noise.apply(Measurement(zd, vd, damper_force(self.p, i_a, zd, vd), 0.0, 0.0, i_a))
+
+    def truth(self) -> Truth:
+        zd, vd = self._motion(self.t_s)
+        i_a = self._current()
+        return Truth(self.t_s, (0.0, 0.0, -zd, -vd), 0.0, 0.0, zd, vd, damper_force(self.p, i_a, zd, vd),
+                     0.0, 0.0, i_a, self.i_cmd_a)

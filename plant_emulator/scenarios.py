@@ -1,0 +1,227 @@
+"""Scenarios: what the plant plays (road, duration, initial state, plant options, sensor noise, faults).
+
+Built-in scenarios are plain dicts in the same form as a scenario file (TOML), so both go through one
+validator. `load_scenario(name_or_path)` raises `ScenarioError` with one line naming the bad key.
+"""
+from __future__ import annotations
+
+import copy
+import difflib
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from mrd.params import PAPER, with_overrides
+from plant_emulator.plant import DamperBenchPlant, QuarterCarPlant, SensorNoise
+from plant_emulator.roads import Road, road_from_dict
+
+
+class ScenarioError(ValueError):
+    """A scenario name, file or value is unusable; the message says which and what to do."""
+
+
+FAULT_KINDS = {
+    # kind: allowed extra keys (besides kind, start_s, duration_s)
+    "drop": {"frame", "probability", "seed"},          # frames not sent
+    "delay": {"frame", "delay_ms"},                    # frames sent late
+    "corrupt_crc": {"frame", "probability", "seed"},   # CRC byte flipped
+    "counter_jump": {"frame", "jump"},                 # alive counter skips ahead
+    "stuck": {"signal", "value"},                      # a sensor repeats one value (or its last value)
+    "silence": set(),                                  # no sensor frames at all
+    "out_of_range": {"signal", "value"},               # a raw value beyond the plausible range
+    "flood": {"rate_hz", "arbitration_id"},            # extra high-priority traffic on the bus
+}
+FAULT_FRAMES = ("damper", "body", "both")
+
+
+@dataclass
+class Fault:
+    kind: str
+    start_s: float
+    duration_s: float
+    params: dict = field(default_factory=dict)
+
+    def active(self, t_s: float) -> bool:
+        return self.start_s <= t_s < self.start_s + self.duration_s
+
+
+@dataclass
+class Scenario:
+    name: str
+    description: str
+    plant: str                       # "quarter_car" | "bench"
+    duration_s: float
+    road: dict
+    initial: dict
+    plant_options: dict
+    noise: dict
+    params: dict
+    faults: list[Fault]
+    source: str = "built-in"
+
+    def make_road(self) -> Road:
+        return road_from_dict(self.road)
+
+    def make_plant(self):
+        params = with_overrides(PAPER, **self.params) if self.params else PAPER
+        noise = SensorNoise(**self.noise) if self.noise else None
+        opts = self.plant_options
+        tau = float(opts.get("coil_tau_ms", 0.0)) * 1e-3
+        if self.plant == "bench":
+            return DamperBenchPlant(params, amplitude_m=opts.get("amplitude_m", 0.1),
+                                    omega_rad_s=opts.get("omega_rad_s", 6.0), coil_tau_s=tau, noise=noise,
+                                    fixed_current_a=opts.get("fixed_current_a"))
+        x0 = (self.initial.get("z_s_m", 0.0), self.initial.get("dz_s_mps", 0.0),
+              self.initial.get("z_us_m", 0.0), self.initial.get("dz_us_mps", 0.0))
+        return QuarterCarPlant(params, self.make_road(), x0, substeps=int(opts.get("substeps", 1)),
+                               coil_tau_s=tau, noise=noise)
+
+    def as_dict(self) -> dict:
+        return {"name": self.name, "description": self.description, "plant": self.plant,
+                "duration_s": self.duration_s, "road": self.road, "initial": self.initial,
+                "plant_options": self.plant_options, "noise": self.noise, "params": self.params,
+                "faults": [dict(kind=f.kind, start_s=f.start_s, duration_s=f.duration_s, **f.params)
+                           for f in self.faults], "source": self.source}
+
+
+BUILTIN: dict[str, dict] = {
+    "case1": {
+        "description": "Paper Case 1: damper on a test bench, v_def = 0.6 cos(6t), I = 2 A; estimator only",
+        "plant": "bench", "duration_s": 10.0,
+        "plant_options": {"amplitude_m": 0.1, "omega_rad_s": 6.0, "fixed_current_a": 2.0},
+    },
+    "bump": {
+        "description": "Paper Case 2: 0.1 m x 5 m bump at 45 km/h, z_s(0) = 0.01 m",
+        "plant": "quarter_car", "duration_s": 3.0,
+        "road": {"kind": "bump", "height_m": 0.1, "length_m": 5.0, "speed_kmh": 45.0},
+        "initial": {"z_s_m": 0.01},
+    },
+    "iso-c": {
+        "description": "ISO 8608 class C random road at 45 km/h (seeded)",
+        "plant": "quarter_car", "duration_s": 10.0,
+        "road": {"kind": "iso8608", "class": "C", "speed_kmh": 45.0, "seed": 1},
+    },
+    "faults": {
+        "description": "Bump with injected bus faults the controller must ride through",
+        "plant": "quarter_car", "duration_s": 3.0,
+        "road": {"kind": "bump", "height_m": 0.1, "length_m": 5.0, "speed_kmh": 45.0, "start_s": 0.5},
+        "initial": {"z_s_m": 0.01},
+        "faults": [
+            {"kind": "drop", "start_s": 0.2, "duration_s": 0.2, "frame": "body", "probability": 0.05, "seed": 3},
+            {"kind": "corrupt_crc", "start_s": 0.6, "duration_s": 0.2, "frame": "damper", "probability": 0.05, "seed": 4},
+            {"kind": "counter_jump", "start_s": 1.0, "duration_s": 0.001, "frame": "both", "jump": 3},
+            {"kind": "silence", "start_s": 1.3, "duration_s": 0.05},
+            {"kind": "stuck", "start_s": 1.6, "duration_s": 0.1, "signal": "f_d_n"},
+            {"kind": "out_of_range", "start_s": 1.9, "duration_s": 0.01, "signal": "v_def_mps", "value": 50.0},
+            {"kind": "delay", "start_s": 2.2, "duration_s": 0.1, "frame": "both", "delay_ms": 3.0},
+        ],
+    },
+}
+
+_TOP_KEYS = {"name", "description", "plant", "duration_s", "road", "initial", "plant_options", "noise",
+             "params", "faults"}
+_INITIAL = {"z_s_m", "dz_s_mps", "z_us_m", "dz_us_mps"}
+_PLANT_OPTS = {"substeps", "coil_tau_ms", "amplitude_m", "omega_rad_s", "fixed_current_a"}
+_NOISE = {"z_def_m", "v_def_mps", "f_d_n", "z_s_m", "dz_s_mps", "i_meas_a", "seed"}
+_PARAMS = {"m_s", "m_us", "k_s", "k_sn", "k_t", "b_f", "b_e", "z_max", "i_max",
+           "damper_y_I", "damper_c0", "damper_k0", "damper_c1", "damper_k1"}
+SIGNALS = ("z_def_m", "v_def_mps", "f_d_n", "z_s_m", "dz_s_mps", "i_meas_a")
+
+
+def _unknown(where: str, keys, allowed) -> None:
+    for k in keys:
+        if k not in allowed:
+            close = difflib.get_close_matches(k, list(allowed), n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else f" (known: {', '.join(sorted(allowed))})"
+            raise ScenarioError(f"{where}{k!r} is not a scenario key{hint}")
+
+
+def _num(where: str, v, lo=None, hi=None, integer=False) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise ScenarioError(f"{where} must be a number, not {v!r}")
+    if integer and int(v) != v:
+        raise ScenarioError(f"{where} must be a whole number, not {v!r}")
+    if (lo is not None and v < lo) or (hi is not None and v > hi):
+        raise ScenarioError(f"{where} = {v!r} is outside [{lo}, {hi}]")
+    return v
+
+
+def scenario_from_dict(d: dict, name: str, source: str = "built-in") -> Scenario:
+    if not isinstance(d, dict):
+        raise ScenarioError("a scenario must be a table of keys")
+    _unknown("", d.keys(), _TOP_KEYS)
+    plant = d.get("plant", "quarter_car")
+    if plant not in ("quarter_car", "bench"):
+        raise ScenarioError(f"plant must be 'quarter_car' or 'bench', not {plant!r}")
+    duration = _num("duration_s", d.get("duration_s", 3.0), 0.001, 86400.0)
+    sub = {}
+    for key, allowed in (("initial", _INITIAL), ("plant_options", _PLANT_OPTS), ("noise", _NOISE), ("params", _PARAMS)):
+        t = d.get(key, {})
+        if not isinstance(t, dict):
+            raise ScenarioError(f"[{key}] must be a table")
+        _unknown(f"{key}.", t.keys(), allowed)
+        for k, v in t.items():
+            _num(f"{key}.{k}", v, lo=0.0 if key in ("noise",) else None)
+        sub[key] = dict(t)
+    if "substeps" in sub["plant_options"]:
+        _num("plant_options.substeps", sub["plant_options"]["substeps"], 1, 100, integer=True)
+    road = d.get("road", {"kind": "flat"})
+    if not isinstance(road, dict):
+        raise ScenarioError("[road] must be a table")
+    try:
+        road_from_dict(road)
+    except ValueError as exc:
+        raise ScenarioError(str(exc)) from None
+    faults = []
+    for i, f in enumerate(d.get("faults", [])):
+        where = f"faults[{i}]"
+        if not isinstance(f, dict) or "kind" not in f:
+            raise ScenarioError(f"{where} must be a table with a kind ({', '.join(FAULT_KINDS)})")
+        kind = f["kind"]
+        if kind not in FAULT_KINDS:
+            close = difflib.get_close_matches(str(kind), list(FAULT_KINDS), n=1)
+            raise ScenarioError(f"{where}.kind {kind!r} is not a fault kind"
+                                + (f" (did you mean {close[0]!r}?)" if close else f" (known: {', '.join(FAULT_KINDS)})"))
+        params = {k: v for k, v in f.items() if k not in ("kind", "start_s", "duration_s")}
+        _unknown(f"{where}.", params.keys(), FAULT_KINDS[kind])
+        if "frame" in params and params["frame"] not in FAULT_FRAMES:
+            raise ScenarioError(f"{where}.frame must be one of {', '.join(FAULT_FRAMES)}")
+        if "signal" in params and params["signal"] not in SIGNALS:
+            raise ScenarioError(f"{where}.signal must be one of {', '.join(SIGNALS)}")
+        if "probability" in params:
+            _num(f"{where}.probability", params["probability"], 0.0, 1.0)
+        start = _num(f"{where}.start_s", f.get("start_s", 0.0), 0.0)
+        dur = _num(f"{where}.duration_s", f.get("duration_s", duration), 0.0)
+        faults.append(Fault(kind, float(start), float(dur), params))
+    return Scenario(name=str(d.get("name", name)), description=str(d.get("description", "")), plant=plant,
+                    duration_s=float(duration), road=dict(road), initial=sub["initial"],
+                    plant_options=sub["plant_options"], noise=sub["noise"], params=sub["params"],
+                    faults=faults, source=source)
+
+
+def load_scenario(name_or_path: str, duration_s: float | None = None) -> Scenario:
+    """A built-in scenario by name, or a TOML scenario file by path."""
+    if name_or_path in BUILTIN:
+        sc = scenario_from_dict(copy.deepcopy(BUILTIN[name_or_path]), name_or_path)
+    else:
+        path = Path(name_or_path)
+        if not path.exists():
+            close = difflib.get_close_matches(name_or_path, list(BUILTIN), n=1)
+            hint = f"did you mean {close[0]!r}? " if close else ""
+            raise ScenarioError(f"scenario {name_or_path!r} is neither a built-in ({', '.join(BUILTIN)}) "
+                                f"nor an existing file; {hint}give a name or a path to a .toml file")
+        try:
+            data = tomllib.loads(path.read_text())
+        except tomllib.TOMLDecodeError as exc:
+            raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ScenarioError(f"{path}: cannot read: {exc}") from None
+        try:
+            sc = scenario_from_dict(data, path.stem, source=str(path))
+        except ScenarioError as exc:
+            raise ScenarioError(f"{path}: {exc}") from None
+    if duration_s is not None:
+        if not (duration_s > 0):
+            raise ScenarioError(f"--duration must be > 0 s, not {duration_s}")
+        sc.duration_s = float(duration_s)
+    return sc

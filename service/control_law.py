@@ -1,0 +1,229 @@
+"""Adaptive control law of the paper (section 3.2, SPEC section 4) and the baselines behind one interface.
+
+Pure: every `step` takes the time step and one valid measurement and returns the coil-current command;
+no clock, no I/O. Units SI. Conventions of SPEC section 4:
+
+    s1 = Lambda x1 + x2,   Psi = [z_def, v_def, z_def^3, tanh(c1 v_def + k1 z_def) I_applied]
+    I  = (-W1_hat . phi1 - K s1 - Lambda x2) / (W2_hat phi2)                                   (eq. 26)
+    dTheta_hat/dt = Gamma1 s1 Psi - kappa Gamma1 (M1 Theta_hat - N1)                             (eq. 31)
+
+with M1, N1 from first-order filters of Psi, s1, x2 (eq. 27, 29). Discretisation: exact zero-order-hold
+decay for all filters; the kappa M1 term is taken implicitly, (Gamma1^-1 + T kappa M1) Theta+ =
+Gamma1^-1 Theta + T (s1 Psi + kappa N1), stable for any gain; kappa = 0 is the plain gradient law.
+What the paper leaves out and a semi-active damper needs: saturation to [i_min, i_max], a rate limit,
+a no-authority guard, projection of Theta_hat into bounds (W2_hat <= -epsilon always) and a NaN/inf guard
+that commands the safe current and keeps the last good estimates.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+from mrd.params import PAPER
+from service.linalg import chol_solve4
+
+# Fault bits reported by a law step (also mapped onto ControllerStatus fault bits by the daemon).
+FAULT_NONFINITE_INPUT = 1 << 0
+FAULT_NONFINITE_ESTIMATE = 1 << 1
+FAULT_NO_AUTHORITY = 1 << 2     # informational: |W2_hat phi2| below threshold, minimum commanded
+
+
+class LawOutput(NamedTuple):
+    current_a: float
+    s1: float
+    Theta: tuple            # (W1_1, W1_2, W1_3, W2) for the adaptive law, () for baselines
+    excitation: float       # lambda_min(M1), refreshed every `excitation_every` steps; nan for baselines
+    faults: int
+
+
+@dataclass(frozen=True)
+class AdaptiveConfig:
+    K: float = 40.0
+    Lambda: float = 5.0
+    k_filter_s: float = 0.001
+    l: float = 1.0
+    kappa: float = 1.0 / 3.0
+    gamma1: tuple[float, float, float, float] = (30 * 0.14, 30 * 3.873, 30 * 0.02, 30 * 0.02)
+    Theta0: tuple[float, float, float, float] = (0.0, 0.0, 0.0, -0.5)
+    Theta_min: tuple[float, float, float, float] = (-1e3, -1e3, -1e3, -100.0)
+    Theta_max: tuple[float, float, float, float] = (1e3, 1e3, 1e3, -0.05)
+    c1: float = PAPER.damper.c1
+    k1: float = PAPER.damper.k1
+    i_min_a: float = 0.0
+    i_max_a: float = PAPER.i_max
+    rate_limit_a_per_s: float = 2000.0          # 2 A per 1 ms period: full range, i.e. no limit by default
+    authority_min: float = 1e-4                 # |W2_hat phi2| below this: no authority, command i_min
+    excitation_every: int = 10                  # steps between lambda_min(M1) evaluations (logging only)
+
+    def __post_init__(self):
+        if self.K <= 0 or self.Lambda <= 0 or self.k_filter_s <= 0 or self.l <= 0 or self.kappa < 0:
+            raise ValueError("K, Lambda, k_filter_s, l must be > 0 and kappa >= 0")
+        if any(g <= 0 for g in self.gamma1):
+            raise ValueError("gamma1 entries must be > 0")
+        if not self.Theta_max[3] < 0:
+            raise ValueError("Theta_max[3] (upper bound of W2_hat) must be < 0: W2 = -y_I/m_s is negative")
+        if any(lo > hi for lo, hi in zip(self.Theta_min, self.Theta_max)):
+            raise ValueError("Theta_min must be <= Theta_max entry by entry")
+        if not 0 <= self.i_min_a <= self.i_max_a:
+            raise ValueError("need 0 <= i_min_a <= i_max_a")
+
+
+def _clip(v: float, lo: float, hi: float) -> float:
+    return lo if v < lo else (hi if v > hi else v)
+
+
+class AdaptiveLaw:
+    name = "adaptive"
+
+    def __init__(self, cfg: AdaptiveConfig = AdaptiveConfig()):
+        self.cfg = cfg
+        self._ginv = [1.0 / g for g in cfg.gamma1]
+        self._Theta0 = [_clip(v, lo, hi) for v, lo, hi in zip(cfg.Theta0, cfg.Theta_min, cfg.Theta_max)]
+        self.reset()
+
+    def reset(self) -> None:
+        self.Theta = tuple(self._Theta0)
+        self._m1 = (0.0,) * 10       # unique entries of the symmetric M1, row-major upper triangle
+        self._n1 = (0.0,) * 4
+        self.s1f = 0.0
+        self.x2f = 0.0
+        self.Psif = (0.0,) * 4
+        self.last_current_a = self.cfg.i_min_a
+        self.excitation = 0.0
+        self._n = 0
+        self._dec = None
+
+    @property
+    def M1(self) -> list[list[float]]:
+        m00, m01, m02, m03, m11, m12, m13, m22, m23, m33 = self._m1
+        return [[m00, m01, m02, m03], [m01, m11, m12, m13], [m02, m12, m22, m23], [m03, m13, m23, m33]]
+
+    @property
+    def N1(self) -> list[float]:
+        return list(self._n1)
+
+    def _decays(self, dt_s: float):
+        if self._dec is None or self._dec[0] != dt_s:
+            af = math.exp(-dt_s / self.cfg.k_filter_s)
+            am = math.exp(-self.cfg.l * dt_s)
+            self._dec = (dt_s, af, 1.0 - af, am, (1.0 - am) / self.cfg.l)
+        return self._dec[1:]
+
+    def step(self, dt_s: float, z_s_m: float, dz_s_mps: float, z_def_m: float, v_def_mps: float,
+             i_applied_a: float) -> LawOutput:
+        cfg = self.cfg
+        if not math.isfinite(z_s_m + dz_s_mps + z_def_m + v_def_mps + i_applied_a):
+            return self._safe(FAULT_NONFINITE_INPUT)
+        lam = cfg.Lambda
+        s1 = lam * z_s_m + dz_s_mps
+        phi2 = math.tanh(cfg.c1 * v_def_mps + cfg.k1 * z_def_m)
+        q0, q1, q2, q3 = z_def_m, v_def_mps, z_def_m * z_def_m * z_def_m, phi2 * i_applied_a
+        af, bf, am, bm = self._decays(dt_s)
+        # eq. 27: first-order filters, exact ZOH
+        s1f = af * self.s1f + bf * s1
+        x2f = af * self.x2f + bf * dz_s_mps
+        f0, f1, f2, f3 = self.Psif
+        f0 = af * f0 + bf * q0
+        f1 = af * f1 + bf * q1
+        f2 = af * f2 + bf * q2
+        f3 = af * f3 + bf * q3
+        # eq. 29: M1, N1
+        y = (s1 - s1f) / cfg.k_filter_s - lam * x2f
+        m00, m01, m02, m03, m11, m12, m13, m22, m23, m33 = self._m1
+        c0, c1, c2, c3 = bm * f0, bm * f1, bm * f2, bm * f3
+        m00 = am * m00 + c0 * f0
+        m01 = am * m01 + c0 * f1
+        m02 = am * m02 + c0 * f2
+        m03 = am * m03 + c0 * f3
+        m11 = am * m11 + c1 * f1
+        m12 = am * m12 + c1 * f2
+        m13 = am * m13 + c1 * f3
+        m22 = am * m22 + c2 * f2
+        m23 = am * m23 + c2 * f3
+        m33 = am * m33 + c3 * f3
+        n0, n1, n2, n3 = self._n1
+        n0 = am * n0 + c0 * y
+        n1 = am * n1 + c1 * y
+        n2 = am * n2 + c2 * y
+        n3 = am * n3 + c3 * y
+        # eq. 31, implicit in the kappa M1 term
+        T = dt_s
+        g, (t0, t1, t2, t3), kap = cfg.gamma1, self.Theta, cfg.kappa
+        if kap > 0.0:
+            g0, g1, g2, g3 = self._ginv
+            tk = T * kap
+            new = chol_solve4(g0 + tk * m00, tk * m01, tk * m02, tk * m03, g1 + tk * m11, tk * m12, tk * m13,
+                              g2 + tk * m22, tk * m23, g3 + tk * m33,
+                              g0 * t0 + T * (s1 * q0 + kap * n0), g1 * t1 + T * (s1 * q1 + kap * n1),
+                              g2 * t2 + T * (s1 * q2 + kap * n2), g3 * t3 + T * (s1 * q3 + kap * n3))
+        else:
+            ts = T * s1
+            new = (t0 + ts * g[0] * q0, t1 + ts * g[1] * q1, t2 + ts * g[2] * q2, t3 + ts * g[3] * q3)
+        if new is None or not math.isfinite(new[0] + new[1] + new[2] + new[3] + n0 + n1 + n2 + n3
+                                            + m00 + m11 + m22 + m33 + s1f + x2f):
+            return self._safe(FAULT_NONFINITE_ESTIMATE)
+        lo, hi = cfg.Theta_min, cfg.Theta_max
+        Th = (_clip(new[0], lo[0], hi[0]), _clip(new[1], lo[1], hi[1]), _clip(new[2], lo[2], hi[2]),
+              _clip(new[3], lo[3], hi[3]))
+        self.Theta = Th
+        self._m1 = (m00, m01, m02, m03, m11, m12, m13, m22, m23, m33)
+        self._n1 = (n0, n1, n2, n3)
+        self.s1f, self.x2f, self.Psif = s1f, x2f, (f0, f1, f2, f3)
+        self._n += 1
+        if cfg.excitation_every == 1 or self._n % cfg.excitation_every == 1:
+            self.excitation = float(np.linalg.eigvalsh(np.array(self.M1))[0])
+        # eq. 26 with saturation, rate limit and the no-authority guard
+        faults = 0
+        den = Th[3] * phi2
+        if abs(den) < cfg.authority_min:
+            i_cmd = cfg.i_min_a
+            faults = FAULT_NO_AUTHORITY
+        else:
+            i_cmd = (-(Th[0] * q0 + Th[1] * q1 + Th[2] * q2) - cfg.K * s1 - lam * dz_s_mps) / den
+        i_cmd = _clip(i_cmd, cfg.i_min_a, cfg.i_max_a)
+        du = cfg.rate_limit_a_per_s * dt_s
+        last = self.last_current_a
+        i_cmd = _clip(i_cmd, last - du, last + du)
+        self.last_current_a = i_cmd
+        return LawOutput(i_cmd, s1, Th, self.excitation, faults)
+
+    def _safe(self, fault: int) -> LawOutput:
+        """Fault: safe (minimum) current, estimates and filters left at their last good values."""
+        self.last_current_a = self.cfg.i_min_a
+        return LawOutput(self.cfg.i_min_a, float("nan"), tuple(self.Theta), self.excitation, fault)
+
+
+class PassiveLaw:
+    """Fixed current (0 A by default): the passive suspension of the paper's comparison."""
+
+    name = "passive"
+
+    def __init__(self, current_a: float = 0.0, Lambda: float = 5.0):
+        self.current_a, self.Lambda = current_a, Lambda
+
+    def reset(self) -> None:
+        pass
+
+    def step(self, dt_s, z_s_m, dz_s_mps, z_def_m, v_def_mps, i_applied_a) -> LawOutput:
+        return LawOutput(self.current_a, self.Lambda * z_s_m + dz_s_mps, (), float("nan"), 0)
+
+
+class SkyhookLaw:
+    """On-off skyhook: i_max where dz_s/dt * v_def > 0 (damper force opposes body motion), else i_min."""
+
+    name = "skyhook"
+
+    def __init__(self, i_min_a: float = 0.0, i_max_a: float = PAPER.i_max, Lambda: float = 5.0):
+        self.i_min_a, self.i_max_a, self.Lambda = i_min_a, i_max_a, Lambda
+
+    def reset(self) -> None:
+        pass
+
+    def step(self, dt_s, z_s_m, dz_s_mps, z_def_m, v_def_mps, i_applied_a) -> LawOutput:
+        if not (math.isfinite(dz_s_mps) and math.isfinite(v_def_mps)):
+            return LawOutput(self.i_min_a, float("nan"), (), float("nan"), FAULT_NONFINITE_INPUT)
+        i = self.i_max_a if dz_s_mps * v_def_mps > 0.0 else self.i_min_a
+        return LawOutput(i, self.Lambda * z_s_m + dz_s_mps, (), float("nan"), 0)
