@@ -270,6 +270,8 @@ class McapLog:
                 "application/json"))
 
         path = self._path_for(name)
+        if not run_id:
+            self._run_meta["run_id"] = path.stem
         fh = self._open_file(path)
         self._paths: list[Path] = [path]
         self._fh: IO[bytes] = fh
@@ -580,7 +582,7 @@ class McapLog:
                 if self._thread_error is None:
                     self._housekeeping()
                     self._event("info", "log_close", "LOG_CLOSE",
-                                f"log closed: {self._written} written, {self._dropped} dropped",
+                                f"log closed: {self._written + 1} written, {self._dropped} dropped",
                                 {"written_total": self._written + 1, "dropped_total": self._dropped,
                                  "bad_total": self._bad})
                     self._finish_file()
