@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import enum
 import math
+import operator
 import os
 import re
 import struct
@@ -34,7 +35,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from .crc import e2e_crc_from_register, e2e_register
+from .crc import TABLE, XOR_OUT, e2e_crc_from_register, e2e_register
 
 COUNTER_SIGNAL = "AliveCounter"
 CRC_SIGNAL = "CRC"
@@ -77,6 +78,7 @@ STATUS_SLOT_FIELDS: dict[str, tuple[str, int | None]] = {
 }
 
 _NAN = float("nan")
+_BYTE = tuple(bytes((i,)) for i in range(256))
 
 
 class DbcError(ValueError):
@@ -235,10 +237,15 @@ _FLOAT_CODES = {32: "f", 64: "d"}
 
 
 class _Group:
-    """Struct-based (un)packing of a set of non-overlapping signals within one 8-byte frame.
+    """Precompiled (un)packing of a set of non-overlapping signals within one 8-byte frame.
 
-    Byte-aligned 8/16/32/64-bit signals go through one precompiled struct; the others are bit
-    fields of the frame read as one little-endian integer. Values come out in `self.signals` order.
+    Built once from the DBC: byte-aligned 8/16/32/64-bit signals go through one struct, the others
+    are bit fields of the frame read as one little-endian integer. The scaling, the plausibility
+    check and the packing are generated as straight-line Python from the signals' start bits,
+    lengths, factors, offsets and [min|max] (`self.source` shows the code), so the hot path has no
+    loop over signals. Values are in `self.signals` order. The arithmetic is cantools' own:
+    decode `raw * scale + offset` (raw unchanged for a 1/0 conversion), encode `round((v - offset)
+    / scale)` (cantools' divmod path for integer factors).
     """
 
     def __init__(self, signals: list[SignalLayout]) -> None:
@@ -257,62 +264,86 @@ class _Group:
             pos = s.start // 8 + s.length // 8
         self.signals: tuple[SignalLayout, ...] = tuple(aligned + bits)
         self.names: tuple[str, ...] = tuple(s.name for s in self.signals)
-        self._struct = struct.Struct(fmt) if aligned else None
-        self._n_aligned = len(aligned)
-        self._bits = tuple((s.start, (1 << s.length) - 1, (1 << (s.length - 1)) if s.signed else 0)
-                           for s in bits)
-        self._scales = tuple(s.scale for s in self.signals)
-        self._offsets = tuple(s.offset for s in self.signals)
-        self._identity = tuple(s.identity for s in self.signals)
-        self._all_scaled = not any(self._identity)
         self.minimums = tuple(s.minimum for s in self.signals)
         self.maximums = tuple(s.maximum for s in self.signals)
-        self.aligned_mask = 0
-        for s in aligned:
-            self.aligned_mask |= ((1 << s.length) - 1) << s.start
-
-    def raw(self, data: bytes) -> tuple:
-        """Raw values (ints, or floats for float signals) in `self.signals` order."""
-        out = self._struct.unpack_from(data) if self._struct is not None else ()
-        if self._bits:
-            r = int.from_bytes(data, "little")
-            extra = []
-            for start, mask, sign in self._bits:
-                v = (r >> start) & mask
-                if sign and v & sign:
-                    v -= sign << 1
-                extra.append(v)
-            out = out + tuple(extra)
-        return out
-
-    def physical(self, data: bytes) -> tuple:
-        """Physical values in `self.signals` order, computed exactly as cantools does."""
-        raws = self.raw(data)
-        if self._all_scaled:
-            return tuple([r * s + o for r, s, o in zip(raws, self._scales, self._offsets)])
-        return tuple([r if i else r * s + o
-                      for r, s, o, i in zip(raws, self._scales, self._offsets, self._identity)])
-
-    def check(self, values: tuple) -> int:
-        """Index of the first value outside [min, max] (NaN included), or -1 when all plausible."""
-        for i, (v, lo, hi) in enumerate(zip(values, self.minimums, self.maximums)):
-            if not lo <= v <= hi:
-                return i
-        return -1
+        n = len(self.signals)
+        rs = [f"r{i}" for i in range(n)]
+        vs = [f"v{i}" for i in range(n)]
+        ns: dict[str, Any] = {"_unpack": struct.Struct(fmt).unpack_from if aligned else None,
+                              "_from_bytes": int.from_bytes, "_pf": struct.Struct("<f").pack,
+                              "_pd": struct.Struct("<d").pack, "_signals": self.signals}
+        unpack = []
+        if aligned:
+            unpack.append(f"    {', '.join(rs[:len(aligned)])}, = _unpack(data)")
+        if bits:
+            unpack.append("    r = _from_bytes(data, 'little')")
+            for i, s in enumerate(bits, len(aligned)):
+                unpack.append(f"    r{i} = (r >> {s.start}) & {(1 << s.length) - 1}")
+                if s.signed:
+                    unpack.append(f"    if r{i} & {1 << (s.length - 1)}: r{i} -= {1 << s.length}")
+        # raw(data) -> tuple of raw values
+        src = ["def raw(data):", *unpack, f"    return ({', '.join(rs)},)"]
+        # physical(data) -> tuple of physical values
+        src += ["def physical(data):", *unpack]
+        terms = [r if s.identity else f"{r} * {s.scale!r} + {s.offset!r}" for r, s in zip(rs, self.signals)]
+        src.append(f"    return ({', '.join(terms)},)")
+        self.unpack_lines, self.terms, self.conds, self.namespace = unpack, terms, [], ns
+        # check(values) -> index of the first implausible value (NaN included) or -1
+        src.append("def check(values):")
+        src.append(f"    {', '.join(vs)}, = values")
+        for i, s in enumerate(self.signals):
+            lo = "" if s.minimum == -math.inf else f"{s.minimum!r} <= "
+            hi = "" if s.maximum == math.inf else f" <= {s.maximum!r}"
+            cond = f"{lo}v{i}{hi}" if lo or hi else f"v{i} == v{i}"  # bare NaN check
+            self.conds.append(cond)
+            src.append(f"    if not {cond}: return {i}")
+        src.append("    return -1")
+        # pack(v...) -> frame bits as int; any failure -> the slow path names the signal
+        src.append(f"def pack({', '.join(vs)}):")
+        src.append("    try:")
+        parts = []
+        for i, s in enumerate(self.signals):
+            v = vs[i]
+            if s.is_float:
+                src.append(f"        r{i} = _from_bytes({'_pf' if s.length == 32 else '_pd'}({v}), 'little')")
+            else:
+                if s.identity:
+                    src.append(f"        r{i} = round({v})")
+                elif s.int_conversion:
+                    src.append(f"        q, m = divmod({v} - {s.offset!r}, {s.scale!r})")
+                    src.append(f"        r{i} = round(q if m == 0 else ({v} - {s.offset!r}) / {s.scale!r})")
+                else:
+                    src.append(f"        r{i} = round(({v} - {s.offset!r}) / {s.scale!r})")
+                src.append(f"        if not {s.raw_min} <= r{i} <= {s.raw_max}: raise ValueError")
+            mask = (1 << s.length) - 1
+            parts.append(f"(r{i} & {mask}) << {s.start}" if s.signed or s.is_float else f"r{i} << {s.start}")
+        src.append(f"        return {' | '.join(parts) or '0'}")
+        src.append("    except (ValueError, OverflowError, TypeError):")
+        src.append(f"        _slow_pack(_signals, ({', '.join(vs)},))")
+        src.append("        raise")
+        ns["_slow_pack"] = _slow_pack
+        self.source = "\n".join(src) + "\n"
+        exec(compile(self.source, f"<dbc codec {'/'.join(self.names)}>", "exec"), ns)
+        self.raw = ns["raw"]
+        self.physical = ns["physical"]
+        self.check = ns["check"]
+        self.pack = ns["pack"]
 
     def pack_int(self, values: Iterable) -> int:
-        """Physical values (in `self.signals` order) -> the frame bits as a little-endian integer."""
-        r = 0
-        for s, v in zip(self.signals, values):
-            raw = s.to_raw(v)
-            if s.is_float:
-                try:
-                    b = struct.pack("<f" if s.length == 32 else "<d", raw)
-                except OverflowError:
-                    raise EncodeError(f"{s.name} = {v!r} overflows a float{s.length}") from None
-                raw = int.from_bytes(b, "little")
-            r |= (raw & ((1 << s.length) - 1)) << s.start
-        return r
+        """Physical values (in `self.signals` order) -> the frame bits as a little-endian integer.
+        Raises EncodeError naming the signal when a value cannot be carried."""
+        return self.pack(*values)
+
+
+def _slow_pack(signals: tuple[SignalLayout, ...], values: tuple) -> None:
+    """Raise the precise EncodeError for the first value that cannot be packed."""
+    for s, v in zip(signals, values):
+        raw = s.to_raw(v)
+        if s.is_float:
+            try:
+                struct.pack("<f" if s.length == 32 else "<d", raw)
+            except OverflowError:
+                raise EncodeError(f"{s.name} = {v!r} overflows a float{s.length}") from None
 
 
 @dataclass(frozen=True, slots=True)
@@ -331,6 +362,8 @@ class MessageLayout:
     muxed: dict             # mux value -> _Group
     cycle_time_ms: int | None
     senders: tuple[str, ...]
+    # fused hot path: data -> (counter, plain values) when CRC and plausibility pass, else None
+    fast: Any = None
 
     def counter_of(self, data: bytes) -> int:
         return (data[self.counter_byte] >> self.counter_shift) & 0x0F
@@ -339,10 +372,10 @@ class MessageLayout:
         return e2e_crc_from_register(self.register, data) == data[self.crc_byte]
 
     def seal(self, payload_int: int, counter: int) -> bytes:
-        """Add counter and CRC to the payload bits; returns the 8 data bytes."""
-        r = payload_int | ((counter & 0x0F) << (8 * self.counter_byte + self.counter_shift))
-        first7 = r.to_bytes(FRAME_LENGTH, "little")[:7]
-        return first7 + bytes((e2e_crc_from_register(self.register, first7),))
+        """Add counter and CRC to the payload bits (bytes 0-5); returns the 8 data bytes."""
+        first7 = (payload_int | ((counter & 0x0F) << (8 * self.counter_byte + self.counter_shift))
+                  ).to_bytes(FRAME_LENGTH - 1, "little")
+        return first7 + _BYTE[e2e_crc_from_register(self.register, first7)]
 
 
 def _camel_to_upper(name: str) -> str:
@@ -404,13 +437,35 @@ def _compile_message(msg: Any) -> MessageLayout:
             plain.append(lay)
     plain_group = _Group(plain)
     muxed = {mid: _Group(sigs) for mid, sigs in muxed_sigs.items()}
+    register = e2e_register(attr.value)
     return MessageLayout(
         name=msg.name, frame_id=msg.frame_id, data_id=attr.value,
-        register=e2e_register(attr.value),
+        register=register,
         counter_byte=cnt.start // 8, counter_shift=cnt.start % 8, crc_byte=crc.start // 8,
         plain=plain_group, mux_name=mux_name, muxed=muxed,
         cycle_time_ms=msg.cycle_time, senders=tuple(msg.senders or ()),
+        fast=_fuse(plain_group, register, cnt.start, crc.start // 8, msg.name),
     )
+
+
+def _fuse(group: _Group, register: int, counter_start: int, crc_byte: int, name: str):
+    """Generate the receive hot path of one message: CRC over bytes 0-6 from the data ID's
+    precomputed register, plain signal decode and plausibility check in one straight-line function.
+    Returns (counter, values) or None, in which case the caller's generic check names the fault."""
+    src = ["def fast(data, T=_T):", f"    c = T[{register} ^ data[0]]"]
+    src += [f"    c = T[c ^ data[{i}]]" for i in range(1, 7)]
+    src.append(f"    if c ^ {XOR_OUT} != data[{crc_byte}]: return None")
+    src += group.unpack_lines
+    vals = []
+    for i, s in enumerate(group.signals):
+        src.append(f"    v{i} = {group.terms[i]}")
+        src.append(f"    if not {group.conds[i]}: return None")
+        vals.append(f"v{i}")
+    src.append(f"    return (data[{counter_start // 8}] >> {counter_start % 8}) & 15, ({', '.join(vals)},)")
+    ns = {"_T": TABLE, **group.namespace}
+    source = "\n".join(src) + "\n"
+    exec(compile(source, f"<dbc codec {name} fast path>", "exec"), ns)
+    return ns["fast"]
 
 
 def _choices(msg: Any, signal: str) -> dict[int, str]:
@@ -492,8 +547,8 @@ class Codec:
         self._damper_fields = tuple(f for f, m, _, _ in SAMPLE_SIGNALS if m == DAMPER_SENSORS)
         self._body_fields = tuple(f for f, m, _, _ in SAMPLE_SIGNALS if m == BODY_SENSORS)
         # encode order: for each signal of the compiled group, which Sample field
-        self._damper_enc = tuple(next(f for f, m, s, _ in SAMPLE_SIGNALS if s == n) for n in d)
-        self._body_enc = tuple(next(f for f, m, s, _ in SAMPLE_SIGNALS if s == n) for n in b)
+        self._damper_enc = operator.attrgetter(*(next(f for f, m, s, _ in SAMPLE_SIGNALS if s == n) for n in d))
+        self._body_enc = operator.attrgetter(*(next(f for f, m, s, _ in SAMPLE_SIGNALS if s == n) for n in b))
 
     def _check_command_status_mapping(self) -> None:
         names = self.layouts[CURRENT_COMMAND].plain.names
@@ -548,8 +603,8 @@ class Codec:
         if not 0 <= c < COUNTER_MODULO:
             raise EncodeError(f"sample counter {c} is not in 0..15; use counter % 16")
         return [
-            (d.frame_id, d.seal(d.plain.pack_int([getattr(sample, f) for f in self._damper_enc]), c)),
-            (b.frame_id, b.seal(b.plain.pack_int([getattr(sample, f) for f in self._body_enc]), c)),
+            (d.frame_id, d.seal(d.plain.pack(*self._damper_enc(sample)), c)),
+            (b.frame_id, b.seal(b.plain.pack(*self._body_enc(sample)), c)),
         ]
 
     def encode_command(self, current_a: float, mode: int, echo_counter: int) -> tuple[int, bytes]:
@@ -693,11 +748,27 @@ class SampleAssembler(_Receiver):
 
     def feed(self, arbitration_id: int, data: bytes, is_extended: bool = False,
              dlc: int | None = None) -> Sample | Rejection | None:
-        """Check one received frame; `dlc` None means len(data)."""
-        r = self._check(arbitration_id, data, is_extended, dlc)
-        if type(r) is Rejection:
-            return r
-        _, c, values = r
+        """Check one received frame; `dlc` None means len(data). Real-time safe: no I/O, no
+        logging; a few microseconds per frame."""
+        lay = self._layouts.get(arbitration_id)
+        # Fast path for the common case (the fused, DBC-generated check); anything unusual goes
+        # through the generic check, which finds and names the fault.
+        r = None
+        if (lay is not None and not is_extended and len(data) == FRAME_LENGTH and
+                (dlc is None or dlc == FRAME_LENGTH)):
+            r = lay.fast(data)
+        if r is not None:
+            c, values = r
+            last = self._last[arbitration_id]
+            if last is not None and (c - last) % COUNTER_MODULO == 1:
+                self._last[arbitration_id] = c
+            else:
+                r = None
+        if r is None:
+            r = self._check(arbitration_id, data, is_extended, dlc)
+            if type(r) is Rejection:
+                return r
+            _, c, values = r
         self.stats.frames_ok += 1
         p = self._pending
         if p is not None and p[1] == c and p[0] != arbitration_id:
@@ -708,7 +779,7 @@ class SampleAssembler(_Receiver):
                 dv, bv = p[2], values
             di, bi = self._di, self._bi
             self.stats.samples_ok += 1
-            return Sample(c, dv[di[0]], dv[di[1]], dv[di[2]], bv[bi[0]], bv[bi[1]], bv[bi[2]])
+            return _new_sample(c, dv[di[0]], dv[di[1]], dv[di[2]], bv[bi[0]], bv[bi[1]], bv[bi[2]])
         self._pending = (arbitration_id, c, values)
         if p is None:
             return None
@@ -719,6 +790,25 @@ class SampleAssembler(_Receiver):
     def feed_message(self, msg: Any) -> Sample | Rejection | None:
         """`feed()` for a can.Message (or anything with those attributes)."""
         return self.feed(msg.arbitration_id, bytes(msg.data), msg.is_extended_id, msg.dlc)
+
+
+def _make_sample_factory():
+    """Build Samples without the frozen dataclass __init__ (3x cheaper: it sets each slot through
+    object.__setattr__); the result equals Sample(...) field by field."""
+    setters = [getattr(Sample, f).__set__ for f in Sample.__slots__]
+    assert tuple(Sample.__slots__) == ("counter", "z_def_m", "v_def_mps", "f_d_n", "z_s_m",
+                                       "dz_s_mps", "i_meas_a")
+    s0, s1, s2, s3, s4, s5, s6 = setters
+    new = object.__new__
+
+    def new_sample(c, a, b, d, e, f, g):
+        o = new(Sample)
+        s0(o, c); s1(o, a); s2(o, b); s3(o, d); s4(o, e); s5(o, f); s6(o, g)
+        return o
+    return new_sample
+
+
+_new_sample = _make_sample_factory()
 
 
 class CommandDecoder(_Receiver):
