@@ -1,0 +1,314 @@
+"""One way to name and open a CAN bus, for every CLI's `--bus` (SPEC sections 1 and 8).
+
+Spec syntax: ``INTERFACE[:CHANNEL][,KEY=VALUE...]``
+
+    socketcan:vcan0                       SocketCAN (Linux), the default
+    socketcan:can0,fd=true                options are passed to python-can's Bus
+    udp_multicast:239.74.163.2,hop_limit=1
+    udp_multicast                         the project's group (mrd.netns.DEFAULT_MCAST_GROUP_V4)
+    virtual:rig                           python-can's in-process virtual bus
+    pcan:PCAN_USBBUS1,bitrate=1000000     any python-can interface:channel
+
+Values are parsed as int, float, true/false, else kept as strings. Known keys: `bitrate`,
+`data_bitrate`, `fd`, `hop_limit` and `port` (udp_multicast), `receive_own_messages`; others go to
+python-can unchanged. `allow_network=true` lets udp_multicast run outside a private network
+namespace (refused by default: it would send to the LAN; see mrd.netns).
+
+With no spec (None or ""): $MRD_BUS, else python-can's own configuration (can.rc, CAN_INTERFACE /
+CAN_CHANNEL / CAN_BITRATE, ~/.canrc), else `socketcan:vcan0`.
+
+udp_multicast delivers every frame to every bus, including the sender's own: a process must ignore
+the IDs it sends itself (`OwnFrameFilter`, `recv_foreign`).
+"""
+from __future__ import annotations
+
+import errno
+import ipaddress
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+from mrd.netns import DEFAULT_HOP_LIMIT, DEFAULT_MCAST_GROUP_V4, in_private_netns
+
+DEFAULT_SPEC = "socketcan:vcan0"
+ENV_VAR = "MRD_BUS"
+
+VCAN_HELP = ("create it: sudo modprobe vcan && sudo ip link add dev {ch} type vcan && "
+             "sudo ip link set up {ch}")
+NO_CAN_HELP = ("this kernel has no CAN support (socket.AF_CAN fails); use "
+               f"--bus udp_multicast:{DEFAULT_MCAST_GROUP_V4} inside a private network namespace "
+               "(python -m mrd.netns -- CMD), or real vcan in a VM (SPEC section 8)")
+
+
+class BusOpenError(Exception):
+    """A bus could not be opened; str(e) is one line saying what to do."""
+
+
+class BusSpecError(BusOpenError, ValueError):
+    """A malformed bus spec."""
+
+
+@dataclass(frozen=True)
+class BusSpec:
+    """A parsed bus spec. `options` are keyword arguments for python-can's Bus."""
+
+    interface: str
+    channel: str | None
+    options: dict[str, Any] = field(default_factory=dict)
+    source: str = "spec"   # spec | env | can-config | default
+
+    @property
+    def echoes_own_frames(self) -> bool:
+        """True where every bus also receives the frames it sent (udp_multicast)."""
+        return self.interface == "udp_multicast" or bool(self.options.get("receive_own_messages"))
+
+    def __str__(self) -> str:
+        opts = "".join(f",{k}={_fmt(v)}" for k, v in self.options.items())
+        return f"{self.interface}{':' + self.channel if self.channel else ''}{opts}"
+
+
+def _fmt(v: Any) -> str:
+    return ("true" if v else "false") if isinstance(v, bool) else str(v)
+
+
+def _parse_value(text: str) -> Any:
+    low = text.strip().lower()
+    if low in ("true", "yes", "on"):
+        return True
+    if low in ("false", "no", "off"):
+        return False
+    for conv in (int, float):
+        try:
+            return conv(text)
+        except ValueError:
+            pass
+    return text
+
+
+def parse_bus_spec(spec: str | None) -> BusSpec:
+    """Parse `INTERFACE[:CHANNEL][,KEY=VALUE...]`; None/"" -> $MRD_BUS, python-can config, default.
+    Raises BusSpecError with a one-line explanation."""
+    source = "spec"
+    if not spec:
+        spec, source = os.environ.get(ENV_VAR, ""), "env"
+    if not spec:
+        cfg = _python_can_config()
+        if cfg is not None:
+            opts = {k: v for k, v in cfg.items() if k not in ("interface", "channel")}
+            return _normalise(BusSpec(cfg["interface"], _str_or_none(cfg.get("channel")), opts,
+                                      "can-config"))
+        spec, source = DEFAULT_SPEC, "default"
+    head, *rest = spec.strip().split(",")
+    interface, sep, channel = head.partition(":")
+    interface = interface.strip()
+    if not interface:
+        raise BusSpecError(f"bus spec {spec!r} has no interface; write e.g. {DEFAULT_SPEC} or "
+                           f"udp_multicast:{DEFAULT_MCAST_GROUP_V4}")
+    options: dict[str, Any] = {}
+    for item in rest:
+        key, eq, value = item.partition("=")
+        if not eq or not key.strip():
+            raise BusSpecError(f"bus spec {spec!r}: option {item!r} is not KEY=VALUE "
+                               f"(e.g. {interface}:{channel or 'CHANNEL'},bitrate=1000000)")
+        options[key.strip()] = _parse_value(value.strip())
+    return _normalise(BusSpec(interface, channel.strip() or None, options, source))
+
+
+def _str_or_none(v: Any) -> str | None:
+    return None if v is None else str(v)
+
+
+def _normalise(bs: BusSpec) -> BusSpec:
+    import can
+
+    if bs.interface not in can.interfaces.VALID_INTERFACES:
+        raise BusSpecError(f"unknown bus interface {bs.interface!r}; use one of "
+                           f"{', '.join(sorted(can.interfaces.VALID_INTERFACES))}")
+    opts = dict(bs.options)
+    channel = bs.channel
+    if bs.interface == "udp_multicast":
+        channel = channel or DEFAULT_MCAST_GROUP_V4
+        try:
+            addr = ipaddress.ip_address(channel)
+        except ValueError:
+            raise BusSpecError(f"udp_multicast channel {channel!r} is not an IP address; use a "
+                               f"group such as {DEFAULT_MCAST_GROUP_V4}") from None
+        if not addr.is_multicast:
+            raise BusSpecError(f"udp_multicast channel {channel} is not a multicast group; use one "
+                               f"in 239.0.0.0/8 such as {DEFAULT_MCAST_GROUP_V4}")
+        opts.setdefault("hop_limit", DEFAULT_HOP_LIMIT)
+    elif bs.interface == "socketcan":
+        channel = channel or "vcan0"
+    elif bs.interface == "virtual":
+        channel = channel or "mrd"
+    return BusSpec(bs.interface, channel, opts, bs.source)
+
+
+def _python_can_config() -> dict[str, Any] | None:
+    """python-can's configuration (can.rc, environment, config files) if it names an interface."""
+    import can
+
+    try:
+        cfg = can.util.load_config()
+    except Exception:  # python-can raises when nothing names an interface
+        return None
+    return cfg if cfg.get("interface") else None
+
+
+def open_bus(spec: str | BusSpec | None = None, **kw: Any):
+    """Open the bus named by `spec` (see module doc); keyword arguments override spec options.
+    Returns a can.BusABC. Raises BusOpenError with the actionable one-line message."""
+    import can
+
+    bs = spec if isinstance(spec, BusSpec) else parse_bus_spec(spec)
+    opts = {**bs.options, **kw}
+    allow_network = bool(opts.pop("allow_network", False))
+    if bs.interface == "udp_multicast":
+        if not allow_network and not in_private_netns():
+            raise BusOpenError(
+                f"refusing {bs}: outside a private network namespace multicast would reach the "
+                "LAN; run the processes under `python -m mrd.netns -- CMD` (or add "
+                ",allow_network=true on an isolated rig)")
+        try:
+            import msgpack  # noqa: F401  (python-can's udp_multicast needs it)
+        except ImportError:
+            raise BusOpenError(f"{bs}: python-can's udp_multicast needs msgpack; "
+                               f"run: {sys.executable} -m pip install msgpack") from None
+    try:
+        return can.Bus(interface=bs.interface, channel=bs.channel, **opts)
+    except BusOpenError:
+        raise
+    except Exception as e:  # python-can raises OSError, CanError subclasses, ValueError, ...
+        raise BusOpenError(_explain(bs, e)) from e
+
+
+def _errno_of(e: BaseException) -> int | None:
+    seen = set()
+    while e is not None and id(e) not in seen:
+        seen.add(id(e))
+        for attr in ("errno", "error_code"):
+            v = getattr(e, attr, None)
+            if isinstance(v, int):
+                return v
+        e = e.__cause__ or e.__context__
+    return None
+
+
+def _explain(bs: BusSpec, e: BaseException) -> str:
+    """One actionable line for a failure to open `bs`."""
+    code = _errno_of(e)
+    ch = bs.channel or "?"
+    text = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+    if bs.interface == "socketcan":
+        if code == errno.EAFNOSUPPORT:
+            return f"{bs}: {NO_CAN_HELP}"
+        if code == errno.ENODEV:
+            return f"{bs}: no CAN interface {ch!r}; {VCAN_HELP.format(ch=ch)}"
+        if code == errno.ENETDOWN:
+            return f"{bs}: interface {ch!r} is down; run: sudo ip link set up {ch}"
+    if code in (errno.EPERM, errno.EACCES):
+        return (f"{bs}: permission denied ({text}); the process lacks CAP_NET_RAW (raw sockets) or "
+                f"CAP_NET_ADMIN (interface setup): run as root or "
+                f"`sudo setcap cap_net_raw,cap_net_admin+ep {os.path.realpath(sys.executable)}`")
+    if bs.interface == "udp_multicast":
+        if "msgpack" in text:
+            return f"{bs}: python-can's udp_multicast needs msgpack; run: {sys.executable} -m pip install msgpack"
+        return (f"{bs}: cannot join the multicast group ({text}); the namespace needs lo up, "
+                f"multicast on and `ip route add 224.0.0.0/4 dev lo` (python -m mrd.netns -- CMD does this)")
+    return f"{bs}: cannot open the bus: {text}"
+
+
+# --------------------------------------------------------------------------------------------------
+# sending and receiving
+
+
+@dataclass(slots=True)
+class TxStats:
+    """Send counters. `enobufs` counts ENOBUFS / full-buffer events, `retries` the extra attempts,
+    `dropped` frames given up on, `errors` other send failures (last one in `last_error`)."""
+
+    sent: int = 0
+    enobufs: int = 0
+    retries: int = 0
+    dropped: int = 0
+    errors: int = 0
+    last_error: str = ""
+
+
+def _is_buffer_full(e: BaseException) -> bool:
+    code = _errno_of(e)
+    return code in (errno.ENOBUFS, errno.EAGAIN) or "buffer" in str(e).lower()
+
+
+def send_frame(bus, arbitration_id: int, data: bytes, stats: TxStats, *,
+               max_retries: int = 3, backoff_s: float = 50e-6) -> bool:
+    """Send one classical 11-bit frame. On ENOBUFS (python-can's SocketCAN raises it at once when
+    the TX queue is full) retry up to `max_retries` times, sleeping `backoff_s` between attempts,
+    then drop it. Never raises for a send failure: returns True if sent, False if dropped, and
+    counts in `stats`. Worst-case blocking: about max_retries * backoff_s plus sleep latency."""
+    import can
+
+    msg = can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False,
+                      dlc=len(data))
+    for attempt in range(max_retries + 1):
+        try:
+            bus.send(msg)
+            stats.sent += 1
+            return True
+        except (can.CanError, OSError) as e:
+            if not _is_buffer_full(e):
+                stats.errors += 1
+                stats.dropped += 1
+                stats.last_error = str(e).splitlines()[0] if str(e) else type(e).__name__
+                return False
+            stats.enobufs += 1
+            if attempt == max_retries:
+                break
+            stats.retries += 1
+            time.sleep(backoff_s)
+    stats.dropped += 1
+    stats.last_error = "ENOBUFS: transmit queue full"
+    return False
+
+
+class OwnFrameFilter:
+    """Drops frames with IDs this process sends itself (udp_multicast echoes them to the sender).
+
+    `keep(msg)` is False for error frames, remote frames, and standard-ID frames in `own_ids`.
+    Note: another sender using one of our IDs is dropped too; the bus cannot tell them apart.
+    """
+
+    __slots__ = ("own_ids", "dropped")
+
+    def __init__(self, own_ids) -> None:
+        self.own_ids = frozenset(own_ids)
+        self.dropped = 0
+
+    def keep(self, msg) -> bool:
+        if msg.is_error_frame or msg.is_remote_frame or (
+                not msg.is_extended_id and msg.arbitration_id in self.own_ids):
+            self.dropped += 1
+            return False
+        return True
+
+
+def recv_foreign(bus, own: OwnFrameFilter, timeout_s: float | None):
+    """Receive the next frame not sent by this process, or None after `timeout_s` (None: block).
+    The deadline covers all the skipped own frames."""
+    if timeout_s is None:
+        while True:
+            msg = bus.recv(None)
+            if msg is not None and own.keep(msg):
+                return msg
+    deadline = time.monotonic() + timeout_s
+    while True:
+        left = deadline - time.monotonic()
+        msg = bus.recv(max(left, 0.0))
+        if msg is None:
+            return None
+        if own.keep(msg):
+            return msg
+        if left <= 0:
+            return None
