@@ -81,8 +81,8 @@ class IsoRoad(Road):
     G_d(n) = G_d(n0) (n/n0)^-2 over spatial frequencies [n_min, n_max] (cycles/m), split into
     `n_terms` equal bands; amplitude of band i is sqrt(2 G_d(n_i) dn), phases uniform from `seed`.
     A sum of hundreds of sines is too slow to evaluate per sub-step in Python, so the profile is
-    tabulated with numpy on a fine time grid (`table_dt_s`) in blocks and interpolated linearly;
-    sub-steps that land on the grid get the exact sum.
+    tabulated with numpy on a time grid (`table_dt_s`, 0.5 ms: the RK4 stage times of a 1 ms step) in
+    blocks and interpolated linearly between grid points; times on the grid get the exact sum.
     """
 
     name = "iso8608"
@@ -90,7 +90,7 @@ class IsoRoad(Road):
 
     def __init__(self, road_class: str = "C", speed_mps: float = 45.0 * KMH, seed: int = 1,
                  n_min: float = 0.011, n_max: float = 2.83, n_terms: int = 200,
-                 table_dt_s: float = 1e-4, fade_in_s: float = 0.5):
+                 table_dt_s: float = 5e-4, fade_in_s: float = 0.5):
         cls = road_class.upper()
         if cls not in ISO8608_GD_N0:
             raise ValueError(f"ISO 8608 class must be one of {', '.join(ISO8608_GD_N0)}, not {road_class!r}")
@@ -105,14 +105,23 @@ class IsoRoad(Road):
         self._amp = np.sqrt(2.0 * gd * dn)
         self._w = 2.0 * np.pi * n * self.speed_mps          # rad/s at the vehicle speed
         self._phase = rng.uniform(0.0, 2.0 * np.pi, n_terms)
-        self._blocks: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._z0 = float(np.sin(self._phase) @ self._amp)
+        self._blocks: dict[int, tuple[list, list]] = {}
 
-    def _block(self, b: int) -> tuple[np.ndarray, np.ndarray]:
+    def _block(self, b: int) -> tuple[list, list]:
         blk = self._blocks.get(b)
         if blk is None:
-            t = (b * self._BLOCK + np.arange(self._BLOCK + 1)) * self.table_dt_s
-            z, dz = self.eval_array(t)
-            blk = (z, dz)
+            n = self._BLOCK + 1
+            t0 = b * self._BLOCK * self.table_dt_s
+            # e^{i(w t + phase)} on the uniform grid by repeated rotation: a complex product per point
+            # instead of a sin and a cos (several times cheaper; rounding drift over a block ~1e-12)
+            rot = np.empty((n, self._w.size), dtype=complex)
+            rot[0] = np.exp(1j * (self._w * t0 + self._phase))
+            rot[1:] = np.exp(1j * self._w * self.table_dt_s)
+            np.cumprod(rot, axis=0, out=rot)
+            t = t0 + np.arange(n) * self.table_dt_s
+            z, dz = self._finish(t, rot.imag @ self._amp, rot.real @ (self._amp * self._w))
+            blk = (z.tolist(), dz.tolist())      # list indexing returns Python floats, cheaply
             if len(self._blocks) > 64:          # bounded memory on long runs
                 self._blocks.pop(next(iter(self._blocks)))
             self._blocks[b] = blk
@@ -122,10 +131,10 @@ class IsoRoad(Road):
         """Exact profile (z_r, dz_r) at the times t (vectorised), with a smooth fade-in from 0."""
         t = np.asarray(t, dtype=float)
         arg = np.outer(t, self._w) + self._phase
-        z = np.sin(arg) @ self._amp
-        dz = np.cos(arg) @ (self._amp * self._w)
-        z0 = np.sin(self._phase) @ self._amp
-        z = z - z0                               # start at z_r(0) = 0
+        return self._finish(t, np.sin(arg) @ self._amp, np.cos(arg) @ (self._amp * self._w))
+
+    def _finish(self, t, z, dz):
+        z = z - self._z0                        # start at z_r(0) = 0
         if self.fade_in_s > 0:
             # C1 fade-in so that the car does not start with a step in road height or slope
             u = np.clip(t / self.fade_in_s, 0.0, 1.0)
@@ -148,8 +157,8 @@ class IsoRoad(Road):
         b, j = divmod(i, self._BLOCK)
         z, dz = self._block(b)
         if frac == 0.0:
-            return float(z[j]), float(dz[j])
-        return (float(z[j] + frac * (z[j + 1] - z[j])), float(dz[j] + frac * (dz[j + 1] - dz[j])))
+            return z[j], dz[j]
+        return z[j] + frac * (z[j + 1] - z[j]), dz[j] + frac * (dz[j + 1] - dz[j])
 
     def describe(self) -> dict:
         return {"kind": self.name, "class": self.road_class, "speed_mps": self.speed_mps,

@@ -56,10 +56,11 @@ def sym3_min_eig(a: list[list[float]]) -> float:
     b11, b22, b33 = a11 - q, a22 - q, a33 - q
     p2 = b11 * b11 + b22 * b22 + b33 * b33 + 2.0 * p1
     p = math.sqrt(p2 / 6.0)
-    if p == 0.0:
+    p3 = p * p * p
+    if not p3 > 1e-300:             # (near-)multiple of the identity, or underflow
         return q
     det = (b11 * (b22 * b33 - a23 * a23) - a12 * (a12 * b33 - a23 * a13) + a13 * (a12 * a23 - b22 * a13))
-    r = det / (2.0 * p * p * p)
+    r = det / (2.0 * p3)
     r = -1.0 if r < -1.0 else (1.0 if r > 1.0 else r)
     phi = math.acos(r) / 3.0
     return q + 2.0 * p * math.cos(phi + _TWO_PI_3)

@@ -1,0 +1,105 @@
+"""mrd-sim: the paper's Case 2 against SPEC's independent figures, and the CLI contract."""
+import json
+import subprocess
+import sys
+
+import pytest
+
+from mrd.sim import run
+from plant_emulator.scenarios import ScenarioError, load_scenario
+from service.core import CoreConfig
+
+SPEC_PEAK = {"passive": 0.0892, "skyhook": 0.0821, "adaptive": 0.0818, "gradient": 0.0818}
+
+
+@pytest.fixture(scope="module")
+def bump_results():
+    return {c: run(load_scenario("bump"), CoreConfig(controller=c)) for c in SPEC_PEAK}
+
+
+@pytest.mark.parametrize("controller", list(SPEC_PEAK))
+def test_bump_peak_matches_spec_within_2mm(bump_results, controller):
+    m = bump_results[controller].metrics
+    assert m["peak_body_displacement_m"] == pytest.approx(SPEC_PEAK[controller], abs=0.002)
+    assert m["max_tyre_load_ratio"] < 1.0          # road holding, paper eq. 20
+    assert m["max_travel_ratio"] <= 1.0            # suspension travel, paper eq. 21
+
+
+def test_adaptive_beats_passive_on_the_bump(bump_results):
+    a = bump_results["adaptive"].metrics["peak_body_displacement_m"]
+    p = bump_results["passive"].metrics["peak_body_displacement_m"]
+    assert a < p - 0.004
+
+
+def test_passive_at_2A_is_worse(bump_results):
+    r = run(load_scenario("bump"), CoreConfig(controller="passive", passive_current_a=2.0))
+    assert r.metrics["peak_body_displacement_m"] == pytest.approx(0.1041, abs=0.002)
+
+
+def test_adaptive_estimate_keeps_w2_negative(bump_results):
+    assert bump_results["adaptive"].metrics["control_estimate"][3] < 0
+
+
+def test_runs_are_deterministic():
+    a = run(load_scenario("iso-c", 1.0), CoreConfig())
+    b = run(load_scenario("iso-c", 1.0), CoreConfig())
+    assert a.commands == b.commands
+
+
+def test_case1_through_the_sim():
+    r = run(load_scenario("case1", 5.0), CoreConfig())
+    est, truth = r.metrics["damper_estimate"], r.metrics["damper_truth"]
+    assert all(abs(est[k] - truth[k]) / truth[k] < 5e-4 for k in truth)
+
+
+def cli(*args):
+    return subprocess.run([sys.executable, "-m", "mrd.sim", *args], capture_output=True, text=True, timeout=120)
+
+
+def test_cli_json_keys():
+    p = cli("--scenario", "bump", "--controller", "passive", "--duration", "0.5", "--json")
+    assert p.returncode == 0, p.stderr
+    out = json.loads(p.stdout)
+    for k in ("peak_body_displacement_m", "rms_body_acceleration_mps2", "max_tyre_load_ratio", "max_travel_ratio"):
+        assert isinstance(out[k], float)
+    assert set(out["damper_estimate"]) == set(out["damper_truth"]) == {"y_I", "c0", "k0"}
+    assert out["control_truth"] == pytest.approx([-31.035, -5.518, -1.667, -0.7617], abs=1e-3)
+    assert out["control_estimate"] == []
+
+
+@pytest.mark.parametrize("content, expect", [
+    ("duration_s = 'long'\n", "duration_s must be a number"),
+    ("[road]\nkind = 'cobbles'\n", "road.kind"),
+    ("durration_s = 3\n", "did you mean 'duration_s'"),
+    ("[[faults]]\nkind = 'gremlins'\n", "faults[0].kind"),
+    ("this is not toml", "not valid TOML"),
+])
+def test_bad_scenario_file_one_line_exit_2(tmp_path, content, expect):
+    f = tmp_path / "bad.toml"
+    f.write_text(content)
+    p = cli("--scenario", str(f))
+    assert p.returncode == 2
+    assert expect in p.stderr
+    assert len(p.stderr.strip().splitlines()) == 1 and "Traceback" not in p.stderr
+
+
+@pytest.mark.parametrize("args, expect", [
+    (("--controller", "pid"), "--controller"),
+    (("--scenario", "bumpp"), "did you mean 'bump'"),
+    (("--duration", "-1"), "--duration"),
+    (("--duration", "abc"), "invalid float"),
+])
+def test_bad_option_one_line_exit_2(args, expect):
+    p = cli(*args)
+    assert p.returncode == 2
+    assert expect in p.stderr and "Traceback" not in p.stderr
+
+
+def test_scenario_file_round_trip(tmp_path):
+    f = tmp_path / "s.toml"
+    f.write_text('name = "mine"\nduration_s = 0.2\n[road]\nkind = "sine"\namplitude_m = 0.01\n'
+                 '[noise]\nf_d_n = 2.0\nseed = 3\n')
+    sc = load_scenario(str(f))
+    assert sc.name == "mine" and sc.duration_s == 0.2 and sc.noise["f_d_n"] == 2.0
+    with pytest.raises(ScenarioError):
+        load_scenario(str(tmp_path / "missing.toml"))
