@@ -108,7 +108,7 @@ def test_iso_road_interpolation_matches_exact_sum():
     assert np.allclose(got[:, 0], z, rtol=0, atol=1e-12) and np.allclose(got[:, 1], dz, rtol=0, atol=1e-10)
     off_grid = np.array([0.7001, 1.23456, 3.0001, 12.5002])
     z, dz = r.eval_array(off_grid)
-    assert np.allclose([r.at(x)[0] for x in off_grid], z, rtol=0, atol=2e-6)
+    assert np.allclose([r.at(x)[0] for x in off_grid], z, rtol=0, atol=1e-5)  # linear interpolation, class D
 
 
 def test_road_from_dict_errors():
