@@ -64,6 +64,23 @@ def main() -> None:
         for fid, d in fr:
             dm(fid, d, decode_choices=False)
 
+    from crccheck.crc import Crc8SaeJ1850
+    heads = {fid: bytes([lay.data_id & 0xFF, lay.data_id >> 8]) for fid, lay in codec.by_id.items()}
+    limits = {fid: [(sig.name, sig.minimum, sig.maximum) for sig in db.get_message_by_frame_id(fid).signals]
+              for fid in codec.by_id}
+
+    def cantools_checked(fr):
+        """What a receiver built on plain cantools needs for the same checks (CRC via crccheck,
+        plausibility by [min|max]); counter and join omitted, so this favours cantools."""
+        dm, calc = db.decode_message, Crc8SaeJ1850.calc
+        for fid, d in fr:
+            if calc(heads[fid] + d[:7]) != d[7]:
+                continue
+            v = dm(fid, d, decode_choices=False)
+            for name, lo, hi in limits[fid]:
+                if not lo <= v[name] <= hi:
+                    break
+
     def codec_encode(ss):
         enc = codec.encode_sample
         for s in ss:
@@ -79,14 +96,16 @@ def main() -> None:
     rounds = 5
     rows = []
     for _ in range(1):
-        dec_c, dec_t, enc_c, enc_t = [], [], [], []
+        dec_c, dec_t, dec_tc, enc_c, enc_t = [], [], [], [], []
         for _r in range(rounds):  # interleave so that machine noise hits both sides alike
             dec_c += _batches(codec_decode, frames, args.repeats, 1)
             dec_t += _batches(cantools_decode, frames, args.repeats, 1)
+            dec_tc += _batches(cantools_checked, frames, args.repeats, 1)
             enc_c += [x / 2 for x in _batches(codec_encode, samples, args.repeats, 1)]  # per frame
             enc_t += _batches(cantools_encode, pairs, args.repeats, 1)
         rows = [("decode+check  codec (SampleAssembler.feed)", dec_c),
                 ("decode        cantools decode_message", dec_t),
+                ("decode+check  cantools + crccheck + range", dec_tc),
                 ("encode        codec (encode_sample, per frame)", enc_c),
                 ("encode        cantools encode_message", enc_t)]
     print(f"{len(frames)} sensor frames per batch, {args.repeats * rounds} batches per row")
@@ -94,8 +113,9 @@ def main() -> None:
         print(_fmt(name, xs))
     med = {n: statistics.median(x) for n, x in rows}
     names = [n for n, _ in rows]
-    print(f"speed-up decode {med[names[1]] / med[names[0]]:.1f}x, "
-          f"encode {med[names[3]] / med[names[2]]:.1f}x (median vs median)")
+    print(f"speed-up decode+check vs cantools decode_message {med[names[1]] / med[names[0]]:.1f}x, "
+          f"vs cantools doing the same checks {med[names[2]] / med[names[0]]:.1f}x, "
+          f"encode {med[names[4]] / med[names[3]]:.1f}x (median vs median)")
 
 
 if __name__ == "__main__":
