@@ -66,6 +66,8 @@ _PROFILE = ""  # plain JSON channels need no profile
 _SCHEMA_ENCODING = "jsonschema"
 _MESSAGE_ENCODING = "json"
 _BATCH = 256  # messages handled per batch before the writer thread looks at time/flush/drops
+_SLICE = 4  # messages (~30 us each) the writer thread handles before it gives the GIL away
+_SLICE_SLEEP_S = 50e-6
 
 
 class LogError(Exception):
@@ -490,12 +492,13 @@ class McapLog:
 
     def _run(self) -> None:
         q = self._q
+        sleep = time.sleep
         while True:
             if not q:
                 self._housekeeping()
-                time.sleep(self._poll_s)
+                sleep(self._poll_s)
                 continue
-            for _ in range(_BATCH):
+            for i in range(_BATCH):
                 if not q:
                     break
                 topic, payload, t_ns, seq = q.popleft()
@@ -503,6 +506,11 @@ class McapLog:
                     self._message(topic, payload, t_ns, seq)
                 elif self._handle_control(*payload):
                     return
+                if i % _SLICE == _SLICE - 1 and len(q) < self._max // 2:
+                    # Really sleep (not sleep(0)) between short slices of work: a loop thread waking
+                    # from its own sleep then finds the GIL free instead of waiting for the 5 ms switch
+                    # interval. Skipped when the queue is half full, to catch up rather than drop.
+                    sleep(_SLICE_SLEEP_S)
             self._housekeeping()
 
     def _message(self, topic: str, msg: Any, t_ns: int, seq: int) -> None:
