@@ -30,6 +30,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
+from mrd.cli import EXIT_USAGE, BusUnavailableError
 from mrd.netns import DEFAULT_HOP_LIMIT, DEFAULT_MCAST_GROUP_V4, in_private_netns
 
 DEFAULT_SPEC = "socketcan:vcan0"
@@ -42,12 +43,14 @@ NO_CAN_HELP = ("this kernel has no CAN support (socket.AF_CAN fails); use "
                "(python -m mrd.netns -- CMD), or real vcan in a VM (SPEC section 8)")
 
 
-class BusOpenError(Exception):
-    """A bus could not be opened; str(e) is one line saying what to do."""
+class BusOpenError(BusUnavailableError):
+    """A bus could not be opened; str(e) is one line saying what to do. CLIs exit 3 (EXIT_UNAVAILABLE)."""
 
 
 class BusSpecError(BusOpenError, ValueError):
-    """A malformed bus spec."""
+    """A malformed bus spec: a usage error (exit 2), not an unavailable bus."""
+
+    exit_code = EXIT_USAGE
 
 
 @dataclass(frozen=True)
