@@ -1,0 +1,139 @@
+"""Timing instruments for the 1 kHz loops: allocation-free histograms, absolute-deadline pacing, RT set-up.
+
+`Histogram` records durations in integer nanoseconds into fixed bins (1 us up to 2 ms, 10 us up to
+20 ms, one overflow bin; the exact maximum is kept), so recording is O(1) with no allocation and
+percentiles are read off at status or exit time. `sleep_until_ns` sleeps on an absolute monotonic
+deadline and spins the last `spin_ns` (SPEC section 9: deadlines are integer ns advanced by the period,
+never a fixed sleep after the work).
+"""
+from __future__ import annotations
+
+import gc
+import logging
+import os
+import time
+from array import array
+
+_FINE_US = 2000          # 1 us bins below this
+_COARSE_US = 20000       # 10 us bins below this
+_NBINS = _FINE_US + (_COARSE_US - _FINE_US) // 10 + 1
+
+log = logging.getLogger("mrd.timing")
+
+
+class Histogram:
+    __slots__ = ("bins", "count", "max_ns", "sum_ns")
+
+    def __init__(self) -> None:
+        self.bins = array("q", bytes(8 * _NBINS))
+        self.count = 0
+        self.max_ns = 0
+        self.sum_ns = 0
+
+    def add(self, ns: int) -> None:
+        if ns < 0:
+            ns = 0
+        us = ns // 1000
+        if us < _FINE_US:
+            i = us
+        elif us < _COARSE_US:
+            i = _FINE_US + (us - _FINE_US) // 10
+        else:
+            i = _NBINS - 1
+        self.bins[i] += 1
+        self.count += 1
+        self.sum_ns += ns
+        if ns > self.max_ns:
+            self.max_ns = ns
+
+    def reset(self) -> None:
+        b = self.bins
+        for i in range(len(b)):
+            b[i] = 0
+        self.count = self.max_ns = self.sum_ns = 0
+
+    def merge(self, other: "Histogram") -> None:
+        for i, v in enumerate(other.bins):
+            if v:
+                self.bins[i] += v
+        self.count += other.count
+        self.sum_ns += other.sum_ns
+        self.max_ns = max(self.max_ns, other.max_ns)
+
+    @staticmethod
+    def _bin_upper_us(i: int) -> float:
+        if i < _FINE_US:
+            return i + 1.0
+        if i < _NBINS - 1:
+            return _FINE_US + (i - _FINE_US + 1) * 10.0
+        return float("inf")
+
+    def percentile_us(self, q: float) -> float:
+        """Upper edge of the bin holding the q-quantile (0 < q <= 1), capped at the exact max; nan if empty."""
+        if self.count == 0:
+            return float("nan")
+        target = q * self.count
+        acc = 0
+        for i, v in enumerate(self.bins):
+            acc += v
+            if acc >= target and v:
+                return min(self._bin_upper_us(i), self.max_ns / 1000.0)
+        return self.max_ns / 1000.0
+
+    def above_us(self, threshold_us: float) -> int:
+        """How many recorded values are certainly above threshold_us (bin resolution)."""
+        n = 0
+        for i, v in enumerate(self.bins):
+            if v and (self._bin_upper_us(i - 1) if i else 0.0) >= threshold_us:
+                n += v
+        return n
+
+    def summary(self) -> dict:
+        return {"count": self.count, "p50_us": _r(self.percentile_us(0.5)), "p99_us": _r(self.percentile_us(0.99)),
+                "p999_us": _r(self.percentile_us(0.999)), "max_us": _r(self.max_ns / 1000.0) if self.count else None,
+                "mean_us": _r(self.sum_ns / self.count / 1000.0) if self.count else None}
+
+
+def _r(v: float):
+    return None if v != v else round(v, 1)
+
+
+def sleep_until_ns(deadline_ns: int, spin_ns: int = 200_000, clock=time.monotonic_ns) -> None:
+    """Sleep until the absolute monotonic deadline; busy-wait the last spin_ns for a tight wake-up."""
+    left = deadline_ns - clock()
+    if left > spin_ns:
+        time.sleep((left - spin_ns) / 1e9)
+    while clock() < deadline_ns:
+        pass
+
+
+def setup_realtime(sched_fifo: bool, priority: int, cpu: int, gc_freeze: bool, logger=log) -> dict:
+    """Apply the optional real-time settings; every refusal is a warning, never an error.
+
+    Returns what was obtained, for the run metadata.
+    """
+    got = {"sched_fifo": False, "cpu": None, "gc": "on"}
+    if cpu >= 0:
+        try:
+            os.sched_setaffinity(0, {cpu})
+            got["cpu"] = cpu
+        except (OSError, ValueError) as e:
+            logger.warning("cannot pin to CPU %d (%s); running unpinned", cpu, e)
+    if sched_fifo:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+            got["sched_fifo"] = True
+        except PermissionError:
+            logger.warning("SCHED_FIFO priority %d not permitted (needs CAP_SYS_NICE or LimitRTPRIO=%d in the "
+                           "unit); running with the normal scheduler", priority, priority)
+        except OSError as e:
+            logger.warning("SCHED_FIFO not available (%s); running with the normal scheduler", e)
+    if gc_freeze:
+        # everything allocated during start-up is moved out of the collector's sight; the loop itself
+        # creates no reference cycles, so automatic collection is off and a young-generation collect runs
+        # in the loop's slack time (after a command is sent), where its ~100 us cannot delay a command
+        gc.collect()
+        gc.freeze()
+        gc.disable()
+        got["gc"] = "frozen"
+    return got

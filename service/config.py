@@ -1,0 +1,103 @@
+"""The controller daemon's one declared configuration schema, and its mapping onto the pure core.
+
+`SCHEMA` lists every parameter of `mrd-controller` (type, default, unit, range, description). The same
+schema serves `mrd-sim --set` and `mrd-replay --set`, so a what-if run names keys exactly as the daemon
+does. `core_config(cfg)` builds the core's frozen dataclasses from a loaded `Config`.
+"""
+from __future__ import annotations
+
+from mrd.config import Config, Param, Schema
+from mrd.params import PAPER
+from service.control_law import AdaptiveConfig
+from service.core import CONTROLLERS, CoreConfig
+from service.estimator import EstimatorConfig
+
+_A = AdaptiveConfig()
+_E = EstimatorConfig()
+
+
+def _vec(prefix: str, names: tuple[str, ...], values, unit, desc, **kw) -> list[Param]:
+    return [Param(f"{prefix}_{n}", float, float(v), unit, f"{desc} ({n})", **kw) for n, v in zip(names, values)]
+
+
+W_NAMES = ("w1_1", "w1_2", "w1_3", "w2")
+THETA_NAMES = ("y_I", "c0", "k0")
+
+PARAMS = [
+    Param("controller.law", str, "adaptive", "", "control law: adaptive (paper, kappa > 0), gradient (kappa = 0 and "
+          "the gradient estimator), passive (fixed current) or skyhook (on-off)", choices=CONTROLLERS),
+    Param("controller.passive_current_a", float, 0.0, "A", "coil current of the passive law", min=0.0, max=PAPER.i_max),
+    # adaptive law, SPEC section 4
+    Param("adaptive.K", float, _A.K, "1/s", "feedback gain K of eq. 26", min=1e-6, max=1e6),
+    Param("adaptive.Lambda", float, _A.Lambda, "1/s", "sliding-surface slope Lambda, s1 = Lambda z_s + dz_s", min=1e-6, max=1e6),
+    Param("adaptive.k_filter_s", float, _A.k_filter_s, "s", "time constant k of the eq. 27 filters", min=1e-6, max=10.0),
+    Param("adaptive.l", float, _A.l, "1/s", "forgetting pole l of M1, N1 (eq. 29)", min=1e-6, max=1e4),
+    Param("adaptive.kappa", float, _A.kappa, "", "weight kappa of the estimation-error term (eq. 31); 0 = gradient law",
+          min=0.0, max=1e4),
+    *_vec("adaptive.gamma", W_NAMES, _A.gamma1, "", "adaptation gain Gamma1 diagonal", min=1e-12, max=1e12),
+    *_vec("adaptive.theta0", W_NAMES, _A.Theta0, "", "initial estimate Theta_hat(0)", min=-1e6, max=1e6),
+    *_vec("adaptive.min", W_NAMES, _A.Theta_min, "", "projection lower bound", min=-1e9, max=1e9),
+    *_vec("adaptive.max", W_NAMES[:3], _A.Theta_max[:3], "", "projection upper bound", min=-1e9, max=1e9),
+    Param("adaptive.max_w2", float, _A.Theta_max[3], "m/(s^2 A)", "upper bound of W2_hat (-epsilon): W2 = -y_I/m_s < 0",
+          min=-1e6, max=-1e-9),
+    Param("adaptive.authority_min", float, _A.authority_min, "", "below |W2_hat phi2| the damper has no authority: "
+          "command the minimum", min=0.0, max=1e3),
+    Param("adaptive.excitation_every", int, _A.excitation_every, "steps", "period of lambda_min(M1) evaluation (logging)",
+          min=1, max=100000),
+    # estimator, SPEC section 3
+    Param("estimator.law", str, _E.law, "", "damper estimator: filtered (paper eq. 12-14) or gradient",
+          choices=("filtered", "gradient")),
+    Param("estimator.l", float, _E.l, "1/s", "forgetting pole l of M, N (eq. 12)", min=1e-6, max=1e4),
+    *_vec("estimator.gamma", THETA_NAMES, _E.gamma, "", "adaptation gain Gamma diagonal", min=1e-12, max=1e12),
+    *_vec("estimator.theta0", THETA_NAMES, _E.theta0, "", "initial estimate theta_hat(0)", min=-1e9, max=1e9),
+    *_vec("estimator.min", THETA_NAMES, _E.theta_min, "", "projection lower bound", min=-1e9, max=1e9),
+    *_vec("estimator.max", THETA_NAMES, _E.theta_max, "", "projection upper bound", min=-1e9, max=1e9),
+    Param("estimator.freeze_below", float, _E.freeze_below, "", "freeze adaptation while lambda_min(M) is below this",
+          min=0.0, max=1e9),
+    # known model constants
+    Param("model.c1", float, PAPER.damper.c1, "s/m", "hyperbolic model slope c1 (known)", min=0.0, max=1e4),
+    Param("model.k1", float, PAPER.damper.k1, "1/m", "hyperbolic model slope k1 (known)", min=0.0, max=1e4),
+    # actuator limits
+    Param("limits.i_min_a", float, _A.i_min_a, "A", "minimum coil current command", min=0.0, max=10.0),
+    Param("limits.i_max_a", float, _A.i_max_a, "A", "maximum coil current command", min=0.0, max=10.0),
+    Param("limits.rate_a_per_s", float, _A.rate_limit_a_per_s, "A/s", "command rate limit", min=1e-3, max=1e9),
+    # timing and safety, SPEC section 6
+    Param("timing.period_ms", float, 1.0, "ms", "control period: the time step given to the core per sample",
+          min=0.1, max=100.0),
+    Param("timing.status_rate_hz", float, 50.0, "Hz", "ControllerStatus frame rate", min=1.0, max=1000.0),
+    Param("safety.sample_timeout_ms", float, 5.0, "ms", "no valid sample for this long: safe state", min=1.0, max=10000.0),
+    Param("safety.fallback_current_a", float, 0.0, "A", "current sent on the safe-state timer", min=0.0, max=10.0),
+    Param("safety.max_counter_delta", int, 3, "frames", "largest accepted alive-counter step (lost frames in between)",
+          min=1, max=14),
+    Param("realtime.sched_fifo", bool, False, "", "ask for SCHED_FIFO (warning when not permitted)"),
+    Param("realtime.priority", int, 50, "", "SCHED_FIFO priority", min=1, max=99),
+    Param("realtime.cpu", int, -1, "", "pin the process to this CPU (-1: no affinity)", min=-1, max=4095),
+    Param("realtime.gc_freeze", bool, True, "", "freeze the heap after start-up and keep the cyclic GC out of the loop"),
+    # bus and logs
+    Param("bus.spec", str, "", "", "bus to open (socketcan:vcan0, udp_multicast:239.74.163.2, virtual:name, "
+          "interface:channel,opt=val); empty: python-can configuration or socketcan:vcan0"),
+    Param("log.folder", str, "logs", "", "folder of the run folders; the run's MCAP goes to <folder>/<run_id>/"),
+    Param("log.run_id", str, "", "", "run folder name; empty: UTC time stamp"),
+    Param("log.enabled", bool, True, "", "write controller.mcap"),
+    Param("log.frames", bool, True, "", "log every CAN frame received and sent"),
+]
+
+SCHEMA = Schema(PARAMS, name="controller")
+
+
+def core_config(cfg: Config) -> CoreConfig:
+    """The pure core's configuration from a loaded controller Config. Raises ValueError (bad combination)."""
+    g = lambda prefix, names: tuple(cfg[f"{prefix}_{n}"] for n in names)  # noqa: E731
+    adaptive = AdaptiveConfig(
+        K=cfg["adaptive.K"], Lambda=cfg["adaptive.Lambda"], k_filter_s=cfg["adaptive.k_filter_s"], l=cfg["adaptive.l"],
+        kappa=cfg["adaptive.kappa"], gamma1=g("adaptive.gamma", W_NAMES), Theta0=g("adaptive.theta0", W_NAMES),
+        Theta_min=g("adaptive.min", W_NAMES), Theta_max=g("adaptive.max", W_NAMES[:3]) + (cfg["adaptive.max_w2"],),
+        c1=cfg["model.c1"], k1=cfg["model.k1"], i_min_a=cfg["limits.i_min_a"], i_max_a=cfg["limits.i_max_a"],
+        rate_limit_a_per_s=cfg["limits.rate_a_per_s"], authority_min=cfg["adaptive.authority_min"],
+        excitation_every=cfg["adaptive.excitation_every"])
+    estimator = EstimatorConfig(
+        c1=cfg["model.c1"], k1=cfg["model.k1"], l=cfg["estimator.l"], gamma=g("estimator.gamma", THETA_NAMES),
+        theta0=g("estimator.theta0", THETA_NAMES), law=cfg["estimator.law"], freeze_below=cfg["estimator.freeze_below"],
+        theta_min=g("estimator.min", THETA_NAMES), theta_max=g("estimator.max", THETA_NAMES))
+    return CoreConfig(controller=cfg["controller.law"], adaptive=adaptive, estimator=estimator,
+                      passive_current_a=cfg["controller.passive_current_a"])
