@@ -17,6 +17,9 @@ Writing (`McapLog`):
   at least every `flush_interval_s` while messages arrive, so a SIGKILL loses at most the open chunk
   (<= flush_interval_s of data). Bytes are handed to the OS after each chunk (no fsync: a process kill
   loses nothing the OS has, a power loss may).
+- Cost off the hot path: the writer thread spends ~25-30 us per message (json + mcap record), about
+  15 % of one core at 5 messages/ms, in slices of 4 messages with a short sleep between, and holds the
+  GIL ~0.5 ms each time it finishes a 64 KiB chunk; see bench/bench_mcaplog.py for the loop lateness.
 - Memory is bounded by the queue (`queue_size` messages) plus one chunk, plus the mcap writer's chunk
   index (about 0.3 KiB per chunk); rotate long runs (`rotate()`) to bound the latter.
 - Each file explains itself: header profile "", metadata record `mrd.run` (versions, start time,
