@@ -116,13 +116,16 @@ def test_two_buses_send_recv(channel, buses):
         got = recv_id(rx, frame.arbitration_id)
         assert got is not None, f"0x{frame.arbitration_id:X} not received"
         assert got.equals(frame, timestamp_delta=None, check_channel=False, check_direction=False)
-        assert got.channel == channel and got.is_rx
+        assert got.channel == channel
+        # is_rx is False: python-can derives it from MSG_DONTROUTE ("created on this host"), which is
+        # set for every frame on vcan, so it cannot tell another process's frame from our own
+        assert not got.is_rx
     # receive_own_messages defaults to False: the kernel loops the frame to other sockets only
     assert recv_id(tx, FRAMES[0].arbitration_id, timeout_s=0.2) is None
 
 
 def test_receive_own_messages(channel, buses):
-    """With receive_own_messages=True the sender gets its own frame back, flagged as not received."""
+    """With receive_own_messages=True the sender gets its own frame back (is_rx False, as for all)."""
     tx = buses(channel, receive_own_messages=True)
     tx.send(std(0x321, b"own"))
     got = recv_id(tx, 0x321)
@@ -253,7 +256,9 @@ def test_send_buffer_full_is_timeout_not_errno(private_vcan, buses):
 def test_link_down_then_up(private_vcan, buses):
     """Link down: send raises ENETDOWN (100); each bound socket's next recv raises ENETDOWN once.
 
-    After ``ip link set up`` the same bus objects work again: no reopen needed.
+    After ``ip link set up`` the same bus objects work again: no reopen needed. A bus opened while
+    the link is down opens fine, but its first recv raises ENETDOWN (the kernel flags the socket at
+    bind time), even when the link is up again by then.
     """
     tx, rx = buses(private_vcan.name), buses(private_vcan.name)
     private_vcan.set_up(False)
@@ -270,7 +275,11 @@ def test_link_down_then_up(private_vcan, buses):
     private_vcan.set_up(True)
     tx.send(std(0x301, b"up"))
     assert recv_id(rx, 0x301) is not None
-    assert recv_id(opened_while_down, 0x301) is not None
+    with pytest.raises(can.CanOperationError) as info:
+        opened_while_down.recv(WAIT_S)
+    assert info.value.error_code == errno.ENETDOWN
+    tx.send(std(0x302, b"up"))
+    assert recv_id(opened_while_down, 0x302) is not None
 
 
 def test_link_down_wakes_blocked_recv(private_vcan, buses):
@@ -304,7 +313,7 @@ def test_link_deleted_needs_reopen(private_vcan, buses):
     tx, rx = buses(name), buses(name)
     private_vcan.ip("link", "del", "dev", name)
     with pytest.raises(can.CanOperationError) as info:
-        tx.send(std(0x302))
+        tx.send(std(0x310))
     assert info.value.error_code == errno.ENXIO
     with pytest.raises(can.CanOperationError) as info:
         rx.recv(WAIT_S)
@@ -316,11 +325,11 @@ def test_link_deleted_needs_reopen(private_vcan, buses):
     private_vcan.ip("link", "add", "dev", name, "type", "vcan")
     private_vcan.set_up(True)
     with pytest.raises(can.CanOperationError) as info:
-        tx.send(std(0x303))
+        tx.send(std(0x311))
     assert info.value.error_code == errno.ENXIO
     fresh_tx, fresh_rx = buses(name), buses(name)
-    fresh_tx.send(std(0x304))
-    assert recv_id(fresh_rx, 0x304) is not None
+    fresh_tx.send(std(0x312))
+    assert recv_id(fresh_rx, 0x312) is not None
 
 
 # ----------------------------------------------------------------------------- candump
