@@ -395,9 +395,68 @@ def test_candump_log_reads_back(channel, buses, tmp_path):
 # ----------------------------------------------------------------------------- project wiring
 
 
-def test_project_open_bus_on_vcan(channel, buses):
-    """mrd.wire.bus.open_bus gives a working socketcan bus on vcan (skips until that module exists)."""
-    bus_mod = pytest.importorskip("mrd.wire.bus", reason="mrd.wire.bus not written yet (issue 8 follow-up)")
-    if not hasattr(bus_mod, "open_bus"):
-        pytest.skip("mrd.wire.bus has no open_bus yet")
-    pytest.skip("open_bus(spec) exists: the lead wires its spec format into this test")
+def _bus_module():
+    return pytest.importorskip("mrd.wire.bus", reason="mrd.wire.bus not importable yet")
+
+
+def test_open_bus_on_vcan(channel):
+    """mrd.wire.bus.open_bus('socketcan:<if>') gives a working bus; send_frame counts the frame."""
+    wire = _bus_module()
+    tx, rx = wire.open_bus(f"socketcan:{channel}"), wire.open_bus(f"socketcan:{channel}")
+    try:
+        stats = wire.TxStats()
+        assert wire.send_frame(tx, 0x140, b"\x01\x02", stats)
+        assert stats.sent == 1 and stats.dropped == 0
+        got = recv_id(rx, 0x140)
+        assert got is not None and bytes(got.data) == b"\x01\x02"
+    finally:
+        tx.shutdown()
+        rx.shutdown()
+
+
+def test_open_bus_missing_interface_message():
+    """On a real SocketCAN kernel a missing interface gives BusOpenError naming the vcan commands."""
+    wire = _bus_module()
+    with pytest.raises(wire.BusOpenError) as info:
+        wire.open_bus("socketcan:mrdtnone0")
+    assert "ip link add dev mrdtnone0 type vcan" in str(info.value)
+
+
+def test_send_frame_drops_on_real_enobufs(private_vcan):
+    """send_frame turns the kernel's ENOBUFS into a counted drop, never an exception."""
+    wire = _bus_module()
+    _qdisc(private_vcan, "netem", "delay", "1s", "limit", "1")
+    bus = wire.open_bus(f"socketcan:{private_vcan.name}")
+    try:
+        stats = wire.TxStats()
+        assert wire.send_frame(bus, 0x150, b"1", stats)
+        assert not wire.send_frame(bus, 0x151, b"2", stats, max_retries=2, backoff_s=1e-4)
+        assert stats.enobufs == 3 and stats.retries == 2 and stats.dropped == 1
+    finally:
+        bus.shutdown()
+
+
+def test_send_frame_on_link_down(private_vcan):
+    """With the link down send_frame drops the frame and records 'Network is down'."""
+    wire = _bus_module()
+    bus = wire.open_bus(f"socketcan:{private_vcan.name}")
+    try:
+        private_vcan.set_up(False)
+        stats = wire.TxStats()
+        assert not wire.send_frame(bus, 0x160, b"", stats)
+        assert stats.errors == 1 and "Network is down" in stats.last_error
+    finally:
+        bus.shutdown()
+
+
+def test_open_bus_on_down_interface_opens(private_vcan):
+    """Opening a down interface succeeds (bind is allowed); the first recv raises ENETDOWN."""
+    wire = _bus_module()
+    private_vcan.set_up(False)
+    bus = wire.open_bus(f"socketcan:{private_vcan.name}")
+    try:
+        with pytest.raises(can.CanOperationError) as info:
+            bus.recv(WAIT_S)
+        assert info.value.error_code == errno.ENETDOWN
+    finally:
+        bus.shutdown()
