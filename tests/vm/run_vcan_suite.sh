@@ -63,6 +63,7 @@ case "$MODE" in auto|host|vm) ;; *) missing "VCAN_MODE must be auto, host or vm 
 host_check() {  # sets WHY to why the host cannot run the suite ("" if it can); creates vcan0 as root
     WHY=$("$PY" -c 'import sys; sys.path.insert(0, sys.argv[1]); import _vcan; print(_vcan.socketcan_reason() or "")' \
           "$REPO/tests") || WHY="cannot run $PY"
+    WHY=${WHY%%; run tests/vm/run_vcan_suite.sh*}
     [ -n "$WHY" ] && return
     "$PY" "$REPO/tests/_vcan.py" vcan0 >/dev/null && return
     if [ "$(id -u)" = 0 ]; then
