@@ -73,8 +73,9 @@ class SimResult:
 
 
 def run(scenario: Scenario, core_cfg: CoreConfig, period_s: float = CONTROL_PERIOD_S,
-        quantize: Callable | None = None, progress: Callable[[float], None] | None = None) -> SimResult:
-    """Run one scenario closed loop. `quantize(measurement) -> measurement` models the wire."""
+        wire=None, progress: Callable[[float], None] | None = None) -> SimResult:
+    """Run one scenario closed loop. `wire` (a `mrd.wire.quantize.SensorWire`) models the bus: samples
+    are saturated and quantised as the DBC carries them, and so is the commanded current."""
     plant = scenario.make_plant()
     params = plant.p
     core = ControllerCore(core_cfg)
@@ -87,8 +88,8 @@ def run(scenario: Scenario, core_cfg: CoreConfig, period_s: float = CONTROL_PERI
     report_every = max(1, n // 20)
     for k in range(n):
         m = plant.measure()
-        if quantize is not None:
-            m = quantize(m)
+        if wire is not None:
+            m = wire(m)
         r = core.step(period_s, m)
         tr = plant.truth()
         cols["t"][k] = tr.t_s
@@ -103,8 +104,9 @@ def run(scenario: Scenario, core_cfg: CoreConfig, period_s: float = CONTROL_PERI
         theta[k] = r.theta
         if r.Theta:
             Theta[k] = r.Theta
-        commands.append(r.current_a)
-        plant.advance(period_s, r.current_a)
+        i_cmd = r.current_a if wire is None else wire.command(r.current_a)
+        commands.append(i_cmd)
+        plant.advance(period_s, i_cmd)
         if progress is not None and k % report_every == 0:
             progress(k / n)
     wall = time.perf_counter() - t0
@@ -142,6 +144,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--controller", default="adaptive", help=f"one of {', '.join(CONTROLLERS)} (default: adaptive)")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="override the scenario duration (s)")
     p.add_argument("--json", action="store_true", help="print one JSON object with the figures")
+    p.add_argument("--quantize", action="store_true", help="pass samples and commands through the DBC's "
+                   "scaling, as a lockstep run over a bus does")
+    p.add_argument("--commands-out", default=None, metavar="FILE", help="write the command sequence as JSON")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
     return p
 
@@ -158,7 +163,15 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     show = not args.quiet and sys.stderr.isatty()
     progress = (lambda f: print(f"\rmrd-sim: {100 * f:5.1f} %", end="", file=sys.stderr)) if show else None
-    res = run(sc, CoreConfig(controller=args.controller), progress=progress)
+    wire = None
+    if args.quantize:
+        from mrd.wire.codec import Codec
+        from mrd.wire.quantize import SensorWire
+        wire = SensorWire(Codec())
+    res = run(sc, CoreConfig(controller=args.controller), wire=wire, progress=progress)
+    if args.commands_out:
+        with open(args.commands_out, "w") as f:
+            json.dump(res.commands, f)
     if show:
         print("\r", end="", file=sys.stderr)
     if args.json:

@@ -1,0 +1,3 @@
+from plant_emulator.emulator import main
+
+main()

@@ -1,0 +1,392 @@
+"""mrd-plant: the quarter-car plant emulator on the bus, the timing master of the rig.
+
+Each period it emits one complete sample (DamperSensors + BodySensors, same alive counter) and applies
+the latest valid CurrentCommand to the plant like a coil driver (0 A when commands stop for
+`coil.command_timeout_ms`). Modes:
+- realtime: samples on absolute 1 ms deadlines; the command received before the next deadline is held
+  over the next period;
+- lockstep: after each sample it waits for the command that echoes the sample's counter (up to
+  `run.lockstep_timeout_ms`), then advances at once: deterministic, as fast as the controller answers.
+In both modes the command answering sample k is applied over [t_k, t_k+1], which is exactly what
+`mrd-sim` computes, so a lockstep run reproduces the offline simulation command for command.
+
+It measures the sample-to-command round trip as the plant sees it (send of the sample's last frame ->
+receipt of the echoing command) and how many commands arrive after the next sample is due.
+"""
+from __future__ import annotations
+
+import argparse
+import gc
+import heapq
+import json
+import logging
+import sys
+import time
+from pathlib import Path
+
+from mrd import cli
+from mrd.config import Param, Schema
+from mrd.logsetup import setup_logging
+from mrd.sdnotify import Notifier
+from mrd.timing import Histogram, setup_realtime, sleep_until_ns
+from plant_emulator.faults import FaultInjector
+from plant_emulator.scenarios import BUILTIN, ScenarioError, load_scenario
+
+log = logging.getLogger("mrd.plant")
+PROG = "mrd-plant"
+
+SCHEMA = Schema([
+    Param("scenario.name", str, "bump", "", f"built-in scenario ({', '.join(BUILTIN)}) or a TOML scenario file"),
+    Param("scenario.duration_s", float, 0.0, "s", "run length; 0: the scenario's own duration", min=0.0, max=1e6),
+    Param("scenario.faults", bool, True, "", "inject the scenario's faults"),
+    Param("run.mode", str, "realtime", "", "realtime (1 kHz absolute deadlines) or lockstep (wait for each answer)",
+          choices=("realtime", "lockstep")),
+    Param("run.period_ms", float, 1.0, "ms", "sample period", min=0.1, max=100.0),
+    Param("run.lockstep_timeout_ms", float, 200.0, "ms", "lockstep: longest wait for the answering command",
+          min=1.0, max=60000.0),
+    Param("run.wait_for_controller_s", float, 10.0, "s", "wait this long for a ControllerStatus frame before the "
+          "first sample (0: start at once)", min=0.0, max=3600.0),
+    Param("run.spin_us", float, 200.0, "us", "realtime: busy-wait this long before each deadline", min=0.0, max=1000.0),
+    Param("coil.command_timeout_ms", float, 20.0, "ms", "no valid command for this long: the coil driver applies 0 A",
+          min=1.0, max=10000.0),
+    Param("bus.spec", str, "", "", "bus to open (see mrd-controller); empty: python-can configuration or socketcan:vcan0"),
+    Param("log.folder", str, "logs", "", "folder of the run folders; plant.mcap goes to <folder>/<run_id>/"),
+    Param("log.run_id", str, "", "", "run folder name; empty: UTC time stamp"),
+    Param("log.enabled", bool, True, "", "write plant.mcap"),
+    Param("log.frames", bool, True, "", "log every CAN frame received and sent"),
+    Param("realtime.sched_fifo", bool, False, "", "ask for SCHED_FIFO (warning when not permitted)"),
+    Param("realtime.priority", int, 60, "", "SCHED_FIFO priority", min=1, max=99),
+    Param("realtime.cpu", int, -1, "", "pin the process to this CPU (-1: no affinity)", min=-1, max=4095),
+    Param("realtime.gc_freeze", bool, True, "", "freeze the heap after start-up, GC only in slack time"),
+], name="plant")
+
+
+class PlantEmulator:
+    """Bus shell around a plant core. `clock` is monotonic integer ns; `log_sink` an McapLog or None."""
+
+    def __init__(self, cfg, scenario, bus, codec, log_sink=None, notifier: Notifier | None = None,
+                 clock=time.monotonic_ns):
+        from mrd.wire.bus import OwnFrameFilter, TxStats
+        from mrd.wire.quantize import SensorWire
+
+        self.cfg, self.scenario, self.bus, self.codec = cfg, scenario, bus, codec
+        self.plant = scenario.make_plant()
+        self.wire = SensorWire(codec)
+        self.faults = FaultInjector(scenario.faults, self.wire.limits, enabled=cfg["scenario.faults"])
+        self.decoder = codec.command_decoder(max_counter_delta=14)
+        self.own = OwnFrameFilter((codec.DAMPER_SENSORS_ID, codec.BODY_SENSORS_ID))
+        self.tx = TxStats()
+        self.log = log_sink
+        self.log_frames = bool(cfg["log.frames"]) and log_sink is not None
+        self.notifier = notifier or Notifier(None)
+        self.clock = clock
+        self.period_s = cfg["run.period_ms"] * 1e-3
+        self.period_ns = int(round(cfg["run.period_ms"] * 1e6))
+        self.lockstep = cfg["run.mode"] == "lockstep"
+        self.lock_timeout_ns = int(cfg["run.lockstep_timeout_ms"] * 1e6)
+        self.cmd_timeout_ns = int(cfg["coil.command_timeout_ms"] * 1e6)
+        self.spin_ns = int(cfg["run.spin_us"] * 1e3)
+        dur = cfg["scenario.duration_s"] or scenario.duration_s
+        self.n_samples = int(round(dur / self.period_s)) + 1
+        self.i_cmd = 0.0
+        self.last_cmd_ns: int | None = None
+        self.pending: list = []                 # heap of (due_ns, seq, id, data): delayed frames
+        self._seq = 0
+        self.sent_ns = [0] * 16                 # send time of the sample with each counter
+        self.answered = [True] * 16
+        self.h_rtt = Histogram()
+        self.h_lateness = Histogram()
+        self.late_commands = 0
+        self.missing_commands = 0
+        self.lockstep_timeouts = 0
+        self.commands = 0
+        self.fallback_commands = 0
+        self.rejected = 0
+        self.controller_status = None
+        self.commands_seq: list[float] = []     # the command applied over each period (for tests/rig)
+        self.applied_fallback = 0
+
+    # ---------------------------------------------------------------- bus
+    def send(self, fid: int, data: bytes) -> None:
+        from mrd.wire.bus import send_frame
+
+        send_frame(self.bus, fid, data, self.tx)
+        if self.log_frames:
+            wall = time.time_ns()
+            self.log.write("/can/tx", {"timestamp_s": wall / 1e9, "arbitration_id": fid, "is_extended": False,
+                                       "is_rx": False, "dlc": len(data), "data": data.hex()}, wall)
+
+    def flush_pending(self, now: int) -> None:
+        while self.pending and self.pending[0][0] <= now:
+            _, _, fid, data = heapq.heappop(self.pending)
+            self.send(fid, data)
+
+    def handle(self, msg, now: int, k: int) -> bool:
+        """One received frame; True when it is the command answering sample k (counter c_k)."""
+        from mrd.wire.codec import Command, StatusFrame
+
+        if self.log_frames:
+            self.log.write("/can/rx", msg, time.time_ns())
+        r = self.decoder.feed(msg.arbitration_id, msg.data, msg.is_extended_id, msg.dlc)
+        if type(r) is Command:
+            fallback = r.mode == self.codec.Mode.FALLBACK
+            if fallback:
+                self.fallback_commands += 1
+                if self.lockstep:
+                    return False          # lockstep applies only the answers to its samples
+            else:
+                self.commands += 1
+            self.i_cmd = r.current_a
+            self.last_cmd_ns = now
+            c = r.echo_counter
+            if not fallback and not self.answered[c]:
+                self.answered[c] = True
+                rtt = now - self.sent_ns[c]
+                self.h_rtt.add(rtt)
+                if rtt > self.period_ns:
+                    self.late_commands += 1
+                return c == self.counter_k
+            return False
+        if type(r) is StatusFrame:
+            self.controller_status = r
+            return False
+        self.rejected += 1
+        return False
+
+    def wait_for_controller(self, timeout_s: float, should_stop) -> bool:
+        """Wait for any ControllerStatus frame (the controller sends them from start-up)."""
+        if timeout_s <= 0:
+            return True
+        from mrd.wire.bus import recv_foreign
+        from mrd.wire.codec import StatusFrame
+
+        end = self.clock() + int(timeout_s * 1e9)
+        while self.clock() < end and not should_stop():
+            msg = recv_foreign(self.bus, self.own, 0.05)
+            if msg is not None and type(self.decoder.feed(msg.arbitration_id, msg.data, msg.is_extended_id,
+                                                          msg.dlc)) is StatusFrame:
+                return True
+        return False
+
+    # ---------------------------------------------------------------- loop
+    counter_k = 0
+
+    def run(self, should_stop, progress=None) -> dict:
+        from mrd.wire.bus import recv_foreign
+
+        clock = self.clock
+        plant, codec, faults = self.plant, self.codec, self.faults
+        next_ns = clock()
+        start = next_ns
+        for k in range(self.n_samples):
+            if should_stop():
+                break
+            t_s = k * self.period_s
+            # phase 1: sample k out (with faults)
+            m = faults.measurement(t_s, plant.measure())
+            c = faults.counter(k, t_s)
+            self.counter_k = c
+            frames = codec.encode_sample(self.wire.clip(c, m))
+            now = clock()
+            self.answered[c] = False
+            self.sent_ns[c] = now
+            for delay_s, fid, data in faults.frames(t_s, frames):
+                if delay_s > 0:
+                    self._seq += 1
+                    heapq.heappush(self.pending, (now + int(delay_s * 1e9), self._seq, fid, data))
+                else:
+                    self.send(fid, data)
+            self.sent_ns[c] = clock()
+            for fid, data in faults.flood(t_s, self.period_s):
+                self.send(fid, data)
+            # phase 2: receive until the answer (lockstep) or the next deadline (realtime)
+            next_ns += self.period_ns
+            if self.lockstep:
+                deadline = clock() + self.lock_timeout_ns
+                got = False
+                while not got:
+                    now = clock()
+                    if self.pending:
+                        self.flush_pending(now)
+                        wait = min(deadline, self.pending[0][0]) - now if self.pending else deadline - now
+                    else:
+                        wait = deadline - now
+                    if now >= deadline:
+                        self.lockstep_timeouts += 1
+                        break
+                    msg = recv_foreign(self.bus, self.own, max(wait, 0) / 1e9)
+                    if msg is not None:
+                        got = self.handle(msg, clock(), k)
+                    if should_stop():
+                        break
+            else:
+                while True:
+                    now = clock()
+                    self.flush_pending(now)
+                    left = next_ns - now - self.spin_ns
+                    if self.pending:
+                        left = min(left, self.pending[0][0] - now)
+                    if left <= 0:
+                        break
+                    msg = recv_foreign(self.bus, self.own, left / 1e9)
+                    if msg is not None:
+                        self.handle(msg, clock(), k)
+                # drain what is already there, then spin to the deadline
+                while True:
+                    msg = recv_foreign(self.bus, self.own, 0.0)
+                    if msg is None:
+                        break
+                    self.handle(msg, clock(), k)
+                sleep_until_ns(next_ns, self.spin_ns, clock)
+                self.h_lateness.add(clock() - next_ns)
+            if not self.answered[c]:
+                self.missing_commands += 1
+            # phase 3: advance with the held command, like a coil driver
+            now = clock()
+            i_apply = self.i_cmd
+            if self.last_cmd_ns is None or now - self.last_cmd_ns > self.cmd_timeout_ns:
+                if not (self.lockstep and self.last_cmd_ns is not None):
+                    i_apply = 0.0
+                    self.applied_fallback += 1
+            self.commands_seq.append(i_apply)
+            plant.advance(self.period_s, i_apply)
+            if self.log is not None:
+                tr = plant.truth()
+                self.log.write("/plant/truth", {
+                    "t_s": tr.t_s, "x": list(tr.x), "z_r_m": tr.z_r_m, "dz_r_mps": tr.dz_r_mps, "z_def_m": tr.z_def_m,
+                    "v_def_mps": tr.v_def_mps, "f_mr_n": tr.f_mr_n, "tyre_load_n": tr.tyre_load_n,
+                    "ddz_s_mps2": tr.ddz_s_mps2, "current_applied_a": tr.current_applied_a,
+                    "current_cmd_a": tr.current_cmd_a, "sample": k, "faults": faults.active_kinds(t_s)},
+                    int(start + (k + 1) * self.period_ns))
+            if progress is not None and k % 500 == 0:
+                progress(k, self.n_samples)
+            self.notifier.watchdog_if_due(now)
+            if k % 1000 == 999:
+                gc.collect(0)
+        # let the last answer and delayed frames arrive
+        end = clock() + 50_000_000
+        while clock() < end:
+            self.flush_pending(clock())
+            msg = recv_foreign(self.bus, self.own, 0.005)
+            if msg is None and not self.pending:
+                break
+            if msg is not None:
+                self.handle(msg, clock(), -1)
+        return self.summary()
+
+    def summary(self) -> dict:
+        n = len(self.commands_seq)
+        return {"samples": n, "mode": "lockstep" if self.lockstep else "realtime",
+                "round_trip_us": self.h_rtt.summary(), "deadline_lateness_us": self.h_lateness.summary(),
+                "late_commands": self.late_commands, "late_share": self.late_commands / n if n else None,
+                "missing_commands": self.missing_commands, "lockstep_timeouts": self.lockstep_timeouts,
+                "commands": self.commands, "fallback_commands": self.fallback_commands,
+                "coil_fallback_periods": self.applied_fallback, "rejected_frames": self.rejected,
+                "faults_injected": self.faults.counts.as_dict(), "tx": {"sent": self.tx.sent, "dropped": self.tx.dropped,
+                                                                        "enobufs": self.tx.enobufs}}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=PROG, description="Quarter-car plant emulator for the MR-damper rig: emits "
+                                "DamperSensors/BodySensors every period and applies CurrentCommand.")
+    p.add_argument("--scenario", default=None, help="built-in scenario or TOML file (overrides scenario.name)")
+    p.add_argument("--mode", default=None, choices=("realtime", "lockstep"), help="overrides run.mode")
+    p.add_argument("--duration", type=float, default=None, metavar="S", help="overrides scenario.duration_s")
+    p.add_argument("--bus", default=None, help="bus spec (overrides bus.spec)")
+    p.add_argument("--log-dir", default=None, help="folder for plant.mcap (overrides log.folder/log.run_id)")
+    p.add_argument("--summary-json", default=None, help="write the exit summary (timing, faults) as JSON here")
+    p.add_argument("--commands-out", default=None, help="write the applied command of every period as JSON here")
+    p.add_argument("--progress", action="store_true", help="progress on stderr")
+    cli.add_common_options(p)
+    return p
+
+
+def _main(argv: list[str]) -> int:
+    from mrd.mcaplog import LogError, McapLog
+    from mrd.wire.bus import open_bus
+    from mrd.wire.codec import Codec
+    from service.daemon import default_run_id
+
+    args = build_parser().parse_args(argv)
+    over = list(args.overrides)
+    for flag, key in ((args.scenario, "scenario.name"), (args.mode, "run.mode"), (args.duration, "scenario.duration_s"),
+                      (args.bus, "bus.spec")):
+        if flag is not None:
+            over.append(f"{key}={flag}")
+    args.overrides = over
+    cfg = cli.load_config(args, SCHEMA)
+    if cli.print_config_if_asked(args, cfg):
+        return cli.EXIT_OK
+    try:
+        scenario = load_scenario(cfg["scenario.name"])
+    except ScenarioError as e:
+        raise cli.InputError(f"scenario.name: {e}") from None
+    setup_logging(args.log_level or "info")
+    notifier = Notifier.from_env(unset_environment=True)
+    signals = cli.ShutdownSignals().install()
+    codec = Codec()
+    sink = None
+    if cfg["log.enabled"]:
+        folder = Path(args.log_dir) if args.log_dir else Path(cfg["log.folder"]) / (cfg["log.run_id"] or default_run_id())
+        try:
+            plant = scenario.make_plant()
+            sink = McapLog(folder, "plant", config=cfg.as_dict(), attach_files=[codec.dbc_path], scenario=scenario.name,
+                           run_id=folder.name, metadata={"process": PROG, "mode": cfg["run.mode"]},
+                           attachments=[("scenario.json", json.dumps(scenario.as_dict(), indent=2), "application/json"),
+                                        ("plant_params.json", json.dumps(plant.p.as_dict() if hasattr(plant.p, "as_dict")
+                                                                         else {}, indent=2), "application/json")])
+        except LogError as e:
+            raise cli.InputError(str(e)) from None
+    spec = cfg["bus.spec"] or None
+    try:
+        bus = open_bus(spec)
+    except Exception:
+        if sink is not None:
+            sink.close()
+        raise
+    try:
+        rt = setup_realtime(cfg["realtime.sched_fifo"], cfg["realtime.priority"], cfg["realtime.cpu"],
+                            cfg["realtime.gc_freeze"], log)
+        emu = PlantEmulator(cfg, scenario, bus, codec, sink, notifier)
+        if sink is not None:
+            sink.add_metadata("mrd.realtime", rt)
+        notifier.ready(status=f"waiting for the controller on {spec or 'default bus'}")
+        if not emu.wait_for_controller(cfg["run.wait_for_controller_s"], lambda: signals.stop_requested):
+            log.warning("no ControllerStatus within %.1f s; starting anyway", cfg["run.wait_for_controller_s"])
+        log.info("playing %s (%d samples, %s) on %s", scenario.name, emu.n_samples, cfg["run.mode"], spec or "default bus")
+        notifier.status(f"playing {scenario.name}")
+        prog = None
+        if args.progress:
+            prog = lambda k, n: print(f"\r{PROG}: {scenario.name} {100 * k / n:5.1f} %", end="", file=sys.stderr)  # noqa: E731
+        summary = emu.run(lambda: signals.stop_requested, prog)
+        if args.progress:
+            print(file=sys.stderr)
+        notifier.stopping()
+    finally:
+        gc.enable()
+        try:
+            bus.shutdown()
+        except Exception:  # noqa: BLE001
+            pass
+        if sink is not None:
+            try:
+                sink.close()
+            except LogError as e:
+                log.error("%s", e)
+    rtt = summary["round_trip_us"]
+    log.info("summary: %d samples, round trip p50 %s us p99 %s us max %s us, %d late, %d missing, faults %s",
+             summary["samples"], rtt["p50_us"], rtt["p99_us"], rtt["max_us"], summary["late_commands"],
+             summary["missing_commands"], {k: v for k, v in summary["faults_injected"].items() if v})
+    if args.summary_json:
+        Path(args.summary_json).write_text(json.dumps(summary, indent=2))
+    if args.commands_out:
+        Path(args.commands_out).write_text(json.dumps(emu.commands_seq))
+    return cli.EXIT_OK
+
+
+def main(argv: list[str] | None = None) -> None:
+    cli.run_cli(_main, PROG, argv)
+
+
+if __name__ == "__main__":
+    main()

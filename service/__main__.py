@@ -1,0 +1,3 @@
+from service.daemon import main
+
+main()

@@ -1,0 +1,473 @@
+"""mrd-controller: the controller daemon, a thin shell around `service.core.ControllerCore`.
+
+One complete valid sample (DamperSensors + BodySensors, same counter) triggers exactly one core step and
+one CurrentCommand that echoes the sample counter. Around that:
+- safe state (SPEC section 6): after `safety.sample_timeout_ms` without a valid sample the daemon sends
+  `safety.fallback_current_a` on its own 1 kHz absolute-deadline timer with the SampleTimeout fault bit,
+  and resumes when valid samples return (the core is not stepped while samples are missing);
+- ControllerStatus at `timing.status_rate_hz`, rotating through the estimate slots;
+- timing measured all the time: sample period, sample-to-command latency, compute time, overruns;
+- MCAP log of every frame, sample, step, status and event (written off the loop by `mrd.mcaplog`);
+- sd_notify READY / STATUS / WATCHDOG (sent from the loop itself) / STOPPING; SIGTERM/SIGINT send the
+  fallback current and stop cleanly (exit 0); SIGHUP rotates the MCAP file without missing a cycle.
+
+The loop's phases (`step()` below): receive -> on_sample (core step, command, log) -> periodic
+(safe-state timer, status, watchdog, rotation). Only the receive phase blocks, and only until the next
+periodic deadline.
+"""
+from __future__ import annotations
+
+import argparse
+import gc
+import json
+import logging
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+
+from mrd import cli
+from mrd.logsetup import setup_logging
+from mrd.sdnotify import Notifier
+from mrd.timing import Histogram, setup_realtime
+from service.config import SCHEMA, core_config
+from service.control_law import FAULT_NO_AUTHORITY, FAULT_NONFINITE_ESTIMATE, FAULT_NONFINITE_INPUT
+from service.core import ControllerCore
+
+log = logging.getLogger("mrd.controller")
+
+PROG = "mrd-controller"
+STATUS_NOTIFY_PERIOD_NS = 1_000_000_000
+GC_PERIOD_NS = 1_000_000_000
+
+
+def default_run_id() -> str:
+    return datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+
+
+@dataclass
+class Counters:
+    samples: int = 0
+    commands: int = 0
+    fallback_commands: int = 0
+    status_frames: int = 0
+    rejected: int = 0
+    foreign_frames: int = 0
+    safe_entries: int = 0
+    overruns: int = 0
+    numeric_faults: int = 0
+    recv_errors: int = 0
+    gc_runs: int = 0
+    rotations: int = 0
+
+
+class ControllerDaemon:
+    """Bus I/O, timing, safe state and logging around one ControllerCore. Single-threaded.
+
+    `clock` is a monotonic integer-ns clock (injectable for tests). `log_sink` is an `McapLog` or None.
+    """
+
+    def __init__(self, cfg, bus, codec, log_sink=None, notifier: Notifier | None = None,
+                 clock=time.monotonic_ns, bus_name: str = ""):
+        from mrd.wire.bus import OwnFrameFilter, TxStats
+
+        self.cfg = cfg
+        self.bus = bus
+        self.bus_name = bus_name
+        self.codec = codec
+        self.core = ControllerCore(core_config(cfg))
+        self.law_name = cfg["controller.law"]
+        self.assembler = codec.sample_assembler(cfg["safety.max_counter_delta"])
+        self.own = OwnFrameFilter((codec.CURRENT_COMMAND_ID, codec.CONTROLLER_STATUS_ID))
+        self.tx = TxStats()
+        self.log = log_sink
+        self.log_frames = bool(cfg["log.frames"]) and log_sink is not None
+        self.notifier = notifier or Notifier(None)
+        self.clock = clock
+        self.dt_s = cfg["timing.period_ms"] * 1e-3
+        self.period_ns = int(round(cfg["timing.period_ms"] * 1e6))
+        self.timeout_ns = int(round(cfg["safety.sample_timeout_ms"] * 1e6))
+        self.status_period_ns = int(round(1e9 / cfg["timing.status_rate_hz"]))
+        self.fallback_a = cfg["safety.fallback_current_a"]
+        M, S, F = codec.Mode, codec.State, codec.Fault
+        self.MODE = {"adaptive": M.ADAPTIVE, "gradient": M.ADAPTIVE, "passive": M.PASSIVE, "skyhook": M.SKYHOOK}[self.law_name]
+        self.MODE_FALLBACK = M.FALLBACK
+        self.S, self.F = S, F
+        self.state = S.INIT
+        self.counters = Counters()
+        # timing: whole run and the current status window
+        self.h_latency, self.h_compute, self.h_period = Histogram(), Histogram(), Histogram()
+        self.w_latency = Histogram()
+        self.step_index = 0
+        self.last_counter = 0
+        self.last_sample_ns: int | None = None
+        self.last_status = None
+        self.window_faults = 0
+        self.prev_rejected = 0
+        self.prev_tx_dropped = 0
+        now = clock()
+        self.start_ns = now
+        self.next_safe_ns = 0
+        self.next_status_ns = now + self.status_period_ns
+        self.next_notify_ns = now + STATUS_NOTIFY_PERIOD_NS
+        self.next_gc_ns = now + GC_PERIOD_NS
+        self.gc_managed = not gc.isenabled()
+        self.last_result = None
+
+    # ---------------------------------------------------------------- phases
+    def receive(self, deadline_ns: int):
+        """Wait for the next frame from another node until deadline_ns; None at the deadline."""
+        left = deadline_ns - self.clock()
+        try:
+            msg = self.bus.recv(max(left, 0) / 1e9)
+        except Exception as e:  # noqa: BLE001 - any backend error: count, report, keep the loop alive
+            self.counters.recv_errors += 1
+            self.event("warning", "bus", "recv_error", f"receive failed on {self.bus_name}: {e}")
+            time.sleep(min(max(left, 0), self.period_ns) / 1e9)
+            return None
+        if msg is None or not self.own.keep(msg):
+            return None
+        return msg
+
+    def on_frame(self, msg, t_rx_ns: int) -> None:
+        """Check one foreign frame; a complete valid sample runs one control step."""
+        if self.log_frames:
+            self.log.write("/can/rx", msg, time.time_ns())
+        r = self.assembler.feed(msg.arbitration_id, msg.data, msg.is_extended_id, msg.dlc)
+        if r is None:
+            return
+        if type(r) is not type(self._sample_type):
+            self.counters.rejected += 1
+            if r.reason == "unknown_id":
+                self.counters.foreign_frames += 1
+            if self.log is not None:
+                self.log.write("/events", {"level": "warning", "kind": "rejected_frame", "code": str(r.reason),
+                                           "message": r.text}, time.time_ns())
+            return
+        self.on_sample(r, t_rx_ns)
+
+    def on_sample(self, s, t_rx_ns: int) -> None:
+        """One control period: core step, CurrentCommand with the echoed counter, log."""
+        from mrd.wire.bus import send_frame
+
+        if self.last_sample_ns is not None:
+            self.h_period.add(t_rx_ns - self.last_sample_ns)
+        self.last_sample_ns = t_rx_ns
+        if self.state != self.S.RUNNING:
+            self.set_state(self.S.RUNNING, "valid samples")
+        t0 = self.clock()
+        r = self.core.step(self.dt_s, s)
+        fid, data = self.codec.encode_command(r.current_a, self.MODE, s.counter)
+        t1 = self.clock()
+        send_frame(self.bus, fid, data, self.tx)
+        t_sent = self.clock()
+        self.counters.samples += 1
+        self.counters.commands += 1
+        lat = t_sent - t_rx_ns
+        self.h_latency.add(lat)
+        self.w_latency.add(lat)
+        self.h_compute.add(t1 - t0)
+        if lat > self.period_ns:
+            self.counters.overruns += 1
+            self.window_faults |= self.F.OVERRUN
+        if r.faults & (FAULT_NONFINITE_INPUT | FAULT_NONFINITE_ESTIMATE):
+            self.counters.numeric_faults += 1
+            self.window_faults |= self.F.NUMERIC_FAULT
+        if r.faults & FAULT_NO_AUTHORITY:
+            self.window_faults |= self.F.NO_AUTHORITY
+        if r.frozen:
+            self.window_faults |= self.F.LOW_EXCITATION
+        self.last_counter = s.counter
+        self.last_result = r
+        if self.log is not None:
+            wall = time.time_ns()
+            w = self.log.write
+            if self.log_frames:
+                w("/can/tx", {"timestamp_s": wall / 1e9, "arbitration_id": fid, "is_extended": False,
+                              "is_rx": False, "dlc": 8, "data": data.hex()}, wall)
+            w("/controller/sample", {"counter": s.counter, "z_def_m": s.z_def_m, "v_def_mps": s.v_def_mps,
+                                     "f_d_n": s.f_d_n, "z_s_m": s.z_s_m, "dz_s_mps": s.dz_s_mps,
+                                     "i_meas_a": s.i_meas_a}, wall)
+            w("/controller/step", {
+                "step": self.step_index, "counter": s.counter, "s1": r.s1, "current_cmd_a": r.current_a,
+                "current_applied_a": s.i_meas_a, "theta_hat": list(r.theta),
+                "Theta_hat": list(r.Theta) if r.Theta else [math.nan] * 4,
+                "excitation": r.excitation, "excitation_control": r.excitation_control,
+                "frozen_damper": r.frozen, "frozen_control": False, "faults": r.faults,
+                "mode": self.law_name, "state": "running",
+                "timing": {"t_rx_ns": t_rx_ns, "compute_ns": t1 - t0, "latency_ns": lat}}, wall)
+        self.step_index += 1
+
+    def periodic(self, now: int) -> None:
+        """Safe-state timer, status frames, sd_notify, GC in slack time."""
+        from mrd.wire.bus import send_frame
+
+        S = self.S
+        missing_since = self.last_sample_ns if self.last_sample_ns is not None else self.start_ns
+        if self.state in (S.INIT, S.RUNNING) and now - missing_since > self.timeout_ns:
+            self.set_state(S.SAFE, f"no valid sample for {(now - missing_since) / 1e6:.1f} ms")
+            self.counters.safe_entries += 1
+            self.assembler.resync()
+            self.next_safe_ns = now
+        if self.state == S.SAFE and now >= self.next_safe_ns:
+            fid, data = self.codec.encode_command(self.fallback_a, self.MODE_FALLBACK, self.last_counter)
+            send_frame(self.bus, fid, data, self.tx)
+            self.counters.fallback_commands += 1
+            if self.log_frames:
+                wall = time.time_ns()
+                self.log.write("/can/tx", {"timestamp_s": wall / 1e9, "arbitration_id": fid, "is_extended": False,
+                                           "is_rx": False, "dlc": 8, "data": data.hex()}, wall)
+            self.next_safe_ns += self.period_ns
+            if now - self.next_safe_ns > self.period_ns:      # missed periods are skipped, not burst
+                self.next_safe_ns = now + self.period_ns
+        if now >= self.next_status_ns:
+            self.send_status(now)
+            self.next_status_ns += self.status_period_ns
+            if now - self.next_status_ns > self.status_period_ns:
+                self.next_status_ns = now + self.status_period_ns
+        if now >= self.next_notify_ns:
+            self.notifier.status(self.status_line())
+            self.next_notify_ns = now + STATUS_NOTIFY_PERIOD_NS
+        self.notifier.watchdog_if_due(now)
+        if self.gc_managed and now >= self.next_gc_ns:
+            gc.collect(0)
+            self.counters.gc_runs += 1
+            self.next_gc_ns = now + GC_PERIOD_NS
+
+    def next_deadline(self) -> int:
+        d = min(self.next_status_ns, self.next_notify_ns)
+        if self.state == self.S.SAFE:
+            d = min(d, self.next_safe_ns)
+        else:
+            missing_since = self.last_sample_ns if self.last_sample_ns is not None else self.start_ns
+            d = min(d, missing_since + self.timeout_ns + 1)
+        if self.notifier.watchdog_interval_ns:
+            d = min(d, self.clock() + self.notifier.watchdog_interval_ns // 2)
+        return d
+
+    # ---------------------------------------------------------------- helpers
+    _sample_type = None
+
+    def faults_now(self) -> int:
+        f = self.window_faults
+        if self.state == self.S.SAFE:
+            f |= self.F.SAMPLE_TIMEOUT
+        rej = self.assembler.stats.rejected
+        if rej != self.prev_rejected:
+            f |= self.F.BAD_FRAMES
+        if self.tx.dropped != self.prev_tx_dropped:
+            f |= self.F.TX_ERROR
+        return int(f)
+
+    def send_status(self, now: int) -> None:
+        from mrd.wire.bus import send_frame
+        from mrd.wire.codec import Status
+
+        faults = self.faults_now()
+        r = self.last_result
+        # before the first sample the initial estimates; baseline laws have no Theta_hat: 0 on the wire
+        # (receivers reject non-finite status values, so NaN is never sent)
+        if r is None:
+            law, est = self.core.law, self.core.estimator
+            theta, Theta, exc = tuple(est.theta), tuple(getattr(law, "Theta", ())), 0.0
+        else:
+            theta, Theta, exc = r.theta, r.Theta, r.excitation
+        fin = lambda v: v if math.isfinite(v) else 0.0  # noqa: E731
+        st = Status(int(self.state), faults, fin(exc), tuple(fin(v) for v in Theta) if Theta else (0.0,) * 4,
+                    tuple(fin(v) for v in theta))
+        fid, data = self.codec.encode_status(st)
+        send_frame(self.bus, fid, data, self.tx)
+        self.counters.status_frames += 1
+        if self.log is not None:
+            wall = time.time_ns()
+            if self.log_frames:
+                self.log.write("/can/tx", {"timestamp_s": wall / 1e9, "arbitration_id": fid, "is_extended": False,
+                                           "is_rx": False, "dlc": 8, "data": data.hex()}, wall)
+            if self.counters.status_frames % 10 == 1:     # full status record at a few Hz
+                self.log.write("/controller/status", {
+                    "state": self.S(self.state).name.lower(), "faults": faults,
+                    "timing": {"latency_p50_us": self.w_latency.percentile_us(0.5),
+                               "latency_p99_us": self.w_latency.percentile_us(0.99),
+                               "latency_max_us": self.w_latency.max_ns / 1e3 if self.w_latency.count else None},
+                    "counters": self.counter_dict()}, wall)
+        self.window_faults = 0
+        self.prev_rejected = self.assembler.stats.rejected
+        self.prev_tx_dropped = self.tx.dropped
+        if self.w_latency.count >= 1000:
+            self.w_latency.reset()
+
+    def counter_dict(self) -> dict:
+        c = vars(self.counters).copy()
+        c.update({f"rx_{k.value}": v for k, v in self.assembler.stats.rejections.items()})
+        c.update(tx_sent=self.tx.sent, tx_dropped=self.tx.dropped, tx_enobufs=self.tx.enobufs,
+                 lost_frames=self.assembler.stats.lost_frames)
+        if self.log is not None:
+            c["log_dropped"] = self.log.dropped
+        return c
+
+    def status_line(self) -> str:
+        h = self.h_latency
+        return (f"{self.S(self.state).name.lower()}: {self.counters.samples} samples, latency p50 "
+                f"{h.percentile_us(0.5):.0f} us p99 {h.percentile_us(0.99):.0f} us, "
+                f"{self.counters.overruns} overruns, {self.counters.rejected} rejected frames, "
+                f"{self.counters.safe_entries} safe-state entries")
+
+    def set_state(self, new, why: str) -> None:
+        old = self.state
+        self.state = new
+        level = "warning" if new == self.S.SAFE else "info"
+        getattr(log, level)("state %s -> %s (%s)", self.S(old).name.lower(), self.S(new).name.lower(), why)
+        self.event(level, "state", self.S(new).name.lower(), f"{self.S(old).name.lower()} -> "
+                   f"{self.S(new).name.lower()}: {why}")
+
+    def event(self, level: str, kind: str, code: str, message: str) -> None:
+        if self.log is not None:
+            self.log.write("/events", {"level": level, "kind": kind, "code": code, "message": message,
+                                       "counters": {"samples": self.counters.samples}}, time.time_ns())
+
+    def summary(self) -> dict:
+        return {"samples": self.counters.samples, "latency_us": self.h_latency.summary(),
+                "compute_us": self.h_compute.summary(), "sample_period_us": self.h_period.summary(),
+                "counters": self.counter_dict(),
+                "rejections": {k.value: v for k, v in self.assembler.stats.rejections.items() if v},
+                "final_estimates": {"theta_hat": list(self.last_result.theta) if self.last_result else None,
+                                    "Theta_hat": list(self.last_result.Theta) if self.last_result else None}}
+
+    # ---------------------------------------------------------------- run
+    def run(self, should_stop, take_rotate=lambda: False, max_samples: int | None = None) -> dict:
+        from mrd.wire.codec import Sample
+
+        self._sample_type = Sample.__new__(Sample)
+        clock = self.clock
+        while not should_stop():
+            msg = self.receive(self.next_deadline())
+            if msg is not None:
+                self.on_frame(msg, clock())
+            self.periodic(clock())
+            if take_rotate():
+                self.rotate_log()
+            if max_samples is not None and self.counters.samples >= max_samples:
+                break
+        return self.shutdown()
+
+    def rotate_log(self) -> None:
+        if self.log is None:
+            return
+        self.counters.rotations += 1
+        stem = self.log.paths[0].stem
+        try:
+            path = self.log.rotate(f"{stem}-{self.counters.rotations:03d}")
+            log.info("log rotated to %s", path)
+        except Exception as e:  # noqa: BLE001 - a failed rotation keeps the old file going
+            log.warning("log rotation failed, still writing %s: %s", self.log.path, e)
+
+    def shutdown(self) -> dict:
+        """Send the fallback current, a Stopping status, and return the run summary."""
+        from mrd.wire.bus import send_frame
+
+        self.set_state(self.S.STOPPING, "stop requested")
+        fid, data = self.codec.encode_command(self.fallback_a, self.MODE_FALLBACK, self.last_counter)
+        send_frame(self.bus, fid, data, self.tx)
+        self.send_status(self.clock())
+        return self.summary()
+
+
+# -------------------------------------------------------------------- CLI
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=PROG, description="MR-damper controller daemon: reads DamperSensors/"
+                                "BodySensors over CAN, runs the paper's estimator and adaptive law, writes "
+                                "CurrentCommand. Configuration: --config FILE and --set KEY=VALUE "
+                                "(see --print-config).")
+    p.add_argument("--bus", default=None, help="bus spec (overrides bus.spec), e.g. socketcan:vcan0 or "
+                   "udp_multicast:239.74.163.2")
+    p.add_argument("--controller", default=None, help="control law (overrides controller.law): adaptive, gradient, "
+                   "passive, skyhook")
+    p.add_argument("--log-dir", default=None, help="folder for controller.mcap (overrides log.folder/log.run_id)")
+    p.add_argument("--max-samples", type=int, default=None, help="stop after this many samples (tests)")
+    p.add_argument("--summary-json", default=None, help="write the exit summary as JSON to this file")
+    cli.add_common_options(p)
+    return p
+
+
+def _main(argv: list[str]) -> int:
+    from mrd.mcaplog import LogError, McapLog
+    from mrd.wire.bus import open_bus
+    from mrd.wire.codec import Codec
+
+    args = build_parser().parse_args(argv)
+    extra = list(args.overrides)
+    if args.bus is not None:
+        extra.append(f"bus.spec={args.bus}")
+    if args.controller is not None:
+        extra.append(f"controller.law={args.controller}")
+    args.overrides = extra
+    cfg = cli.load_config(args, SCHEMA)
+    if cli.print_config_if_asked(args, cfg):
+        return cli.EXIT_OK
+    try:
+        core_config(cfg)
+    except ValueError as e:
+        raise cli.UsageError(f"configuration: {e}") from None
+    setup_logging(args.log_level or "info")
+    notifier = Notifier.from_env(unset_environment=True)
+    signals = cli.ShutdownSignals().install()
+    codec = Codec()
+    sink = None
+    if cfg["log.enabled"]:
+        folder = Path(args.log_dir) if args.log_dir else Path(cfg["log.folder"]) / (cfg["log.run_id"] or default_run_id())
+        try:
+            sink = McapLog(folder, "controller", config=cfg.as_dict(), attach_files=[codec.dbc_path],
+                           run_id=folder.name, metadata={"process": PROG, "controller": cfg["controller.law"]})
+        except LogError as e:
+            raise cli.InputError(str(e)) from None
+    spec = cfg["bus.spec"] or None
+    try:
+        bus = open_bus(spec)
+    except Exception:
+        if sink is not None:
+            sink.close()
+        raise
+    bus_name = spec or "default bus"
+    try:
+        rt = setup_realtime(cfg["realtime.sched_fifo"], cfg["realtime.priority"], cfg["realtime.cpu"],
+                            cfg["realtime.gc_freeze"], log)
+        daemon = ControllerDaemon(cfg, bus, codec, sink, notifier, bus_name=bus_name)
+        if sink is not None:
+            sink.add_metadata("mrd.realtime", rt)
+        log.info("running %s on %s, logging to %s", cfg["controller.law"], bus_name,
+                 sink.path if sink is not None else "nowhere")
+        notifier.ready(status=f"running {cfg['controller.law']} on {bus_name}")
+        summary = daemon.run(lambda: signals.stop_requested, signals.take_rotate, args.max_samples)
+        notifier.stopping()
+    finally:
+        gc.enable()
+        try:
+            bus.shutdown()
+        except Exception:  # noqa: BLE001
+            pass
+        if sink is not None:
+            try:
+                st = sink.close()
+                log.info("log %s: %d messages, %d dropped", st.path, st.written, st.dropped)
+            except LogError as e:
+                log.error("%s", e)
+    lat = summary["latency_us"]
+    log.info("summary: %d samples, latency p50 %s us p99 %s us p99.9 %s us max %s us, compute p50 %s us, "
+             "%d overruns, %d rejected frames %s, %d safe-state entries",
+             summary["samples"], lat["p50_us"], lat["p99_us"], lat["p999_us"], lat["max_us"],
+             summary["compute_us"]["p50_us"], summary["counters"]["overruns"], summary["counters"]["rejected"],
+             summary["rejections"], summary["counters"]["safe_entries"])
+    if args.summary_json:
+        Path(args.summary_json).write_text(json.dumps(summary, indent=2))
+    return cli.EXIT_OK
+
+
+def main(argv: list[str] | None = None) -> None:
+    cli.run_cli(_main, PROG, argv)
+
+
+if __name__ == "__main__":
+    main()
