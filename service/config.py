@@ -80,6 +80,11 @@ PARAMS = [
     Param("log.run_id", str, "", "", "run folder name; empty: UTC time stamp"),
     Param("log.enabled", bool, True, "", "write controller.mcap"),
     Param("log.frames", bool, True, "", "log every CAN frame received and sent"),
+    # test hooks: keep at 0 in service
+    Param("debug.stall_after_s", float, 0.0, "s", "TEST ONLY: after this long in the loop, stall the loop once "
+          "for debug.stall_s (no frames, no WATCHDOG=1) to check a watchdog; 0: never", min=0.0, max=86400.0),
+    Param("debug.stall_s", float, 0.0, "s", "TEST ONLY: length of the one stall of debug.stall_after_s",
+          min=0.0, max=3600.0),
 ]
 
 SCHEMA = Schema(PARAMS, name="controller")
