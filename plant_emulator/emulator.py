@@ -178,6 +178,7 @@ class PlantEmulator:
         plant, codec, faults = self.plant, self.codec, self.faults
         next_ns = clock()
         start = next_ns
+        self.cpu0 = time.process_time()
         for k in range(self.n_samples):
             if should_stop():
                 break
@@ -263,6 +264,8 @@ class PlantEmulator:
             self.notifier.watchdog_if_due(now)
             if k % 1000 == 999:
                 gc.collect(0)
+        self.wall_s = (clock() - start) / 1e9
+        self.cpu_s = time.process_time() - self.cpu0
         # let the last answer and delayed frames arrive
         end = clock() + 50_000_000
         while clock() < end:
@@ -276,7 +279,9 @@ class PlantEmulator:
 
     def summary(self) -> dict:
         n = len(self.commands_seq)
-        return {"samples": n, "mode": "lockstep" if self.lockstep else "realtime",
+        wall = getattr(self, "wall_s", None)
+        return {"samples": n, "mode": "lockstep" if self.lockstep else "realtime", "wall_s": wall,
+                "steps_per_s": n / wall if wall else None, "cpu_s": getattr(self, "cpu_s", None),
                 "round_trip_us": self.h_rtt.summary(), "deadline_lateness_us": self.h_lateness.summary(),
                 "late_commands": self.late_commands, "late_share": self.late_commands / n if n else None,
                 "missing_commands": self.missing_commands, "lockstep_timeouts": self.lockstep_timeouts,

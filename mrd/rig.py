@@ -1,0 +1,234 @@
+"""mrd-rig: one command runs a scenario end to end over a real bus and shows the result.
+
+For each controller in turn it starts `mrd-controller` and `mrd-plant` as separate processes on one bus,
+waits until the plant has seen the controller's status frames (the plant does that itself), lets the
+plant play the scenario, stops the controller with SIGTERM, and keeps both MCAP logs and exit summaries
+in `logs/<run-id>/<controller>/`. Then it prints a table and writes `report.html` with figures.
+
+The bus: `--bus SPEC` if given; else SocketCAN `vcan0` when it exists; else the embedded default,
+python-can `udp_multicast` inside a private network namespace that the rig creates itself (the rig
+re-executes itself inside `unshare -rn`, so every process of the run shares that namespace and no frame
+can leave it). Where neither works it says exactly that and what would fix it.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+
+from mrd import cli
+from mrd.netns import DEFAULT_MCAST_GROUP_V4, in_private_netns, netns_argv, netns_available
+
+PROG = "mrd-rig"
+CONTROLLERS = ("adaptive", "gradient", "passive", "skyhook")
+DEFAULT_CONTROLLERS = "adaptive,gradient,passive,skyhook"
+INSIDE_FLAG = "--_inside-netns"
+NETNS_SPEC = f"udp_multicast:{DEFAULT_MCAST_GROUP_V4}"
+
+
+class RigError(cli.UserError):
+    exit_code = cli.EXIT_UNAVAILABLE
+
+
+def vcan0_present() -> bool:
+    if not hasattr(socket, "AF_CAN"):
+        return False
+    try:
+        socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW).close()
+    except OSError:
+        return False
+    return Path("/sys/class/net/vcan0").exists()
+
+
+def choose_transport(bus: str | None) -> tuple[str, str]:
+    """(spec, how) where how is 'given', 'vcan0' or 'netns'. Raises RigError when nothing works."""
+    if bus:
+        return bus, "given"
+    if vcan0_present():
+        return "socketcan:vcan0", "vcan0"
+    ok, why = netns_available()
+    if ok:
+        return NETNS_SPEC, "netns"
+    raise RigError(
+        "no CAN transport: vcan0 does not exist (or this kernel has no CAN) and a private network namespace "
+        f"cannot be made ({why}). Fix one: create vcan0 (sudo modprobe vcan && sudo ip link add dev vcan0 type "
+        "vcan && sudo ip link set up vcan0), or enable unprivileged user namespaces "
+        "(sysctl -w kernel.unprivileged_userns_clone=1 / user.max_user_namespaces > 0), or run as root, "
+        "or pass --bus SPEC for a bus you have")
+
+
+def _proc_cpu_s(pid: int) -> float | None:
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return None
+
+
+def run_one(controller: str, scenario: str, spec: str, mode: str, out: Path, duration: float | None,
+            controller_sets: list[str], plant_sets: list[str], quiet: bool) -> dict:
+    """Run one controller against the plant; returns what happened (exit codes, CPU use, paths)."""
+    out.mkdir(parents=True, exist_ok=True)
+    py = sys.executable
+    if controller == "echo":
+        cargs = [py, "-m", "service.echo", "--bus", spec]
+    else:
+        cargs = [py, "-m", "service", "--bus", spec, "--controller", controller, "--log-dir", str(out),
+                 "--summary-json", str(out / "controller-summary.json"), "--log-level", "warning"]
+        for s in controller_sets:
+            cargs += ["--set", s]
+    pargs = [py, "-m", "plant_emulator", "--bus", spec, "--scenario", scenario, "--mode", mode,
+             "--log-dir", str(out), "--summary-json", str(out / "plant-summary.json"),
+             "--log-level", "warning"]
+    if duration is not None:
+        pargs += ["--duration", str(duration)]
+    if not quiet:
+        pargs.append("--progress")
+    for s in plant_sets:
+        pargs += ["--set", s]
+    t0 = time.monotonic()
+    ctrl = subprocess.Popen(cargs, stdout=subprocess.DEVNULL, stderr=open(out / "controller.stderr", "w"))
+    cpu0 = _proc_cpu_s(ctrl.pid)
+    try:
+        plant = subprocess.Popen(pargs, stdout=subprocess.DEVNULL,
+                                 stderr=None if not quiet else open(out / "plant.stderr", "w"))
+        try:
+            plant_rc = plant.wait(timeout=max(120.0, 20 * (duration or 30.0)))
+        except subprocess.TimeoutExpired:
+            plant.kill()
+            plant_rc = -9
+        cpu1 = _proc_cpu_s(ctrl.pid)
+        wall = time.monotonic() - t0
+        ctrl.send_signal(signal.SIGTERM)
+        try:
+            ctrl_rc = ctrl.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            ctrl.kill()
+            ctrl_rc = -9
+    finally:
+        if ctrl.poll() is None:
+            ctrl.kill()
+    err = (out / "controller.stderr").read_text(errors="replace").strip()
+    return {"controller": controller, "plant_rc": plant_rc, "controller_rc": ctrl_rc, "wall_s": wall,
+            "controller_cpu_s": (cpu1 - cpu0) if (cpu0 is not None and cpu1 is not None) else None,
+            "controller_stderr": err.splitlines()[-5:] if err else []}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=PROG, description="Run a scenario end to end: plant emulator and controller "
+                                "daemon as separate processes on one CAN bus, each controller in turn; table, "
+                                "figures and report.html in logs/<run-id>/.")
+    p.add_argument("--scenario", default="bump", help="built-in (case1, bump, iso-c, faults) or TOML file "
+                   "(default: bump)")
+    p.add_argument("--controllers", default=DEFAULT_CONTROLLERS,
+                   help=f"comma-separated, from {', '.join(CONTROLLERS)} (default: {DEFAULT_CONTROLLERS})")
+    p.add_argument("--bus", default=None, help="bus spec; default: vcan0 if present, else udp_multicast in a "
+                   "private network namespace")
+    p.add_argument("--mode", default="realtime", choices=("realtime", "lockstep"),
+                   help="plant timing: realtime 1 kHz (default) or lockstep (deterministic, equals mrd-sim)")
+    p.add_argument("--duration", type=float, default=None, metavar="S", help="override the scenario duration")
+    p.add_argument("--logs", default="logs", help="folder of run folders (default: logs)")
+    p.add_argument("--run-id", default=None, help="run folder name (default: UTC time stamp)")
+    p.add_argument("--set-controller", action="append", default=[], metavar="KEY=VALUE",
+                   help="controller configuration override for every run (repeatable)")
+    p.add_argument("--set-plant", action="append", default=[], metavar="KEY=VALUE",
+                   help="plant configuration override for every run (repeatable)")
+    p.add_argument("--no-report", action="store_true", help="skip figures and report.html")
+    p.add_argument("--json", action="store_true", help="print one JSON object: per controller the keys of "
+                   "mrd-sim --json plus timing and faults")
+    p.add_argument("--quiet", action="store_true", help="no progress")
+    return p
+
+
+def _main(argv: list[str]) -> int:
+    args = build_parser().parse_args([a for a in argv if a != INSIDE_FLAG])
+    inside = INSIDE_FLAG in argv
+    ctls = [c.strip() for c in args.controllers.split(",") if c.strip()]
+    bad = [c for c in ctls if c not in CONTROLLERS + ("echo",)]
+    if bad or not ctls:
+        raise cli.UsageError(f"--controllers: {', '.join(bad) or '(none)'} not known; choose from {', '.join(CONTROLLERS)}")
+    from plant_emulator.scenarios import ScenarioError, load_scenario
+    try:
+        sc = load_scenario(args.scenario, args.duration)
+    except ScenarioError as e:
+        raise cli.UsageError(f"--scenario: {e}") from None
+    if args.duration is not None and not args.duration > 0:
+        raise cli.UsageError("--duration must be > 0 s")
+    if inside:
+        spec, how = args.bus or NETNS_SPEC, "netns"
+        if not in_private_netns():
+            raise RigError("internal: expected to run inside a private network namespace")
+    else:
+        spec, how = choose_transport(args.bus)
+        if how == "netns":
+            # every process of the run must share one namespace: run the rest of the rig inside it
+            run_id = args.run_id or datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+            inner = [sys.executable, "-m", "mrd.rig", *argv, "--run-id", run_id, INSIDE_FLAG] \
+                if args.run_id is None else [sys.executable, "-m", "mrd.rig", *argv, INSIDE_FLAG]
+            if not args.quiet and not args.json:
+                print(f"{PROG}: no vcan0 here; using python-can udp_multicast inside a private network namespace",
+                      file=sys.stderr)
+            return subprocess.call(netns_argv(inner))
+    run_id = args.run_id or datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+    run_dir = Path(args.logs) / run_id
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        (run_dir / ".write-test").write_text("")
+        (run_dir / ".write-test").unlink()
+    except OSError as e:
+        raise cli.InputError(f"cannot write the run folder {run_dir}: {e.strerror or e}; choose --logs DIR") from None
+    say = (lambda *a: None) if (args.quiet or args.json) else (lambda *a: print(*a, file=sys.stderr))
+    say(f"{PROG}: scenario {sc.name} ({sc.duration_s:g} s, {args.mode}) on {spec} ({how}); logs in {run_dir}")
+    outcomes = {}
+    for i, c in enumerate(ctls, 1):
+        say(f"{PROG}: [{i}/{len(ctls)}] {c}")
+        o = run_one(c, args.scenario, spec, args.mode, run_dir / c, args.duration, args.set_controller,
+                    args.set_plant, quiet=args.quiet or args.json)
+        outcomes[c] = o
+        if o["plant_rc"] != 0 or o["controller_rc"] != 0:
+            say(f"{PROG}: {c}: plant exit {o['plant_rc']}, controller exit {o['controller_rc']}"
+                + (f"; controller said: {' | '.join(o['controller_stderr'])}" if o["controller_stderr"] else ""))
+    from mrd import report
+    results, runs = {}, {}
+    for c in ctls:
+        try:
+            run = report.load_run(run_dir / c)
+            runs[c] = run
+            m = report.run_metrics(run)
+        except Exception as e:  # noqa: BLE001 - one broken run must not hide the others
+            m = {"error": f"{type(e).__name__}: {e}"}
+        o = outcomes[c]
+        m.update(plant_exit=o["plant_rc"], controller_exit=o["controller_rc"], wall_s=round(o["wall_s"], 2),
+                 controller_cpu_share=(round(o["controller_cpu_s"] / o["wall_s"], 3)
+                                       if o["controller_cpu_s"] is not None and o["wall_s"] > 0 else None))
+        results[c] = m
+    (run_dir / "results.json").write_text(json.dumps(results, indent=2, default=str))
+    notes = [f"transport: {spec} ({'private network namespace' if how == 'netns' else how})",
+             f"plant mode: {args.mode}"]
+    if not args.no_report and runs:
+        try:
+            path = report.write_report(run_dir, results, runs, sc.name, notes)
+            say(f"{PROG}: report: {path}")
+        except Exception as e:  # noqa: BLE001
+            say(f"{PROG}: report failed: {type(e).__name__}: {e}")
+    if args.json:
+        print(json.dumps(results, default=str))
+    else:
+        print(report.format_table(results))
+    failed = [c for c, o in outcomes.items() if o["plant_rc"] != 0 or o["controller_rc"] != 0]
+    return cli.EXIT_FAILURE if failed else cli.EXIT_OK
+
+
+def main(argv: list[str] | None = None) -> None:
+    cli.run_cli(_main, PROG, argv)
+
+
+if __name__ == "__main__":
+    main()

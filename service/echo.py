@@ -1,0 +1,59 @@
+"""mrd-echo: the transport's latency floor (SPEC section 9). Answers every complete sensor sample at once
+with a CurrentCommand of 0 A echoing its counter: no estimator, no control law, no logging. The rig runs it
+as the pseudo-controller `echo`; its round trip beside the controller's is the ratio that stays comparable
+between runs and machines.
+"""
+from __future__ import annotations
+
+import argparse
+import signal
+
+from mrd import cli
+
+
+def _main(argv: list[str]) -> int:
+    from mrd.wire.bus import OwnFrameFilter, TxStats, open_bus, send_frame
+    from mrd.wire.codec import Codec, Sample
+
+    p = argparse.ArgumentParser(prog="mrd-echo", description=__doc__.split("\n\n")[0])
+    p.add_argument("--bus", default=None, help="bus spec, as for mrd-controller")
+    args = p.parse_args(argv)
+    codec = Codec()
+    bus = open_bus(args.bus)
+    asm = codec.sample_assembler(max_counter_delta=14)
+    own = OwnFrameFilter((codec.CURRENT_COMMAND_ID, codec.CONTROLLER_STATUS_ID))
+    tx = TxStats()
+    stop = []
+    signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
+    signal.signal(signal.SIGINT, lambda *_: stop.append(1))
+    from mrd.wire.codec import Status
+    n = 0
+    try:
+        while not stop:
+            msg = bus.recv(0.02)
+            if msg is None:
+                # the plant waits for status frames before it starts
+                fid, data = codec.encode_status(Status(1, 0, 0.0, (0.0,) * 4, (0.0,) * 3))
+                send_frame(bus, fid, data, tx)
+                continue
+            if not own.keep(msg):
+                continue
+            r = asm.feed(msg.arbitration_id, msg.data, msg.is_extended_id, msg.dlc)
+            if type(r) is Sample:
+                fid, data = codec.encode_command(0.0, codec.Mode.PASSIVE, r.counter)
+                send_frame(bus, fid, data, tx)
+                n += 1
+                if n % 20 == 0:
+                    fid, data = codec.encode_status(Status(1, 0, 0.0, (0.0,) * 4, (0.0,) * 3))
+                    send_frame(bus, fid, data, tx)
+    finally:
+        bus.shutdown()
+    return 0
+
+
+def main(argv=None) -> None:
+    cli.run_cli(_main, "mrd-echo", argv)
+
+
+if __name__ == "__main__":
+    main()
