@@ -23,14 +23,16 @@ import json
 import logging
 import math
 import os
+import queue
 import sys
+import threading
 import time
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
 
 from mrd import cli
-from mrd.logsetup import setup_logging
+from mrd.logsetup import RateLimitedLogger, setup_logging
 from mrd.sdnotify import Notifier
 from mrd.timing import Histogram, setup_realtime
 from service.config import SCHEMA, core_config
@@ -48,6 +50,23 @@ def default_run_id() -> str:
     return datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ")
 
 
+def step_record(step: int, s, r, mode: str, timing: dict | None = None) -> dict:
+    """The `/controller/step` record (schema mrd.step) of core result `r` for sample `s`.
+
+    Everything but `timing` (wall clock) is a function of the inputs; `mrd-replay` builds its records
+    with this same function, so the daemon's log and a replay cannot drift apart in shape.
+    """
+    d = {"step": step, "counter": s.counter, "s1": r.s1, "current_cmd_a": r.current_a,
+         "current_applied_a": s.i_meas_a, "theta_hat": list(r.theta),
+         "Theta_hat": list(r.Theta) if r.Theta else [math.nan] * 4,
+         "excitation": r.excitation, "excitation_control": r.excitation_control,
+         "frozen_damper": r.frozen, "frozen_control": False, "faults": r.faults,
+         "mode": mode, "state": "running"}
+    if timing is not None:
+        d["timing"] = timing
+    return d
+
+
 @dataclass
 class Counters:
     samples: int = 0
@@ -62,6 +81,46 @@ class Counters:
     recv_errors: int = 0
     gc_runs: int = 0
     rotations: int = 0
+
+
+class LogRotator:
+    """Runs `McapLog.rotate()` on a thread of its own, so that opening the new file stays off the loop.
+
+    rotate() opens the new file on the calling thread (mkdir + open: 0.1-0.25 ms measured here, more
+    on a slow disk), which would delay the sample that arrives meanwhile. `request()` is one
+    SimpleQueue put (about a microsecond). The boundary between the two files is wherever the writer
+    queue sees the rotation item: no message is lost and MCAP sequence numbers continue. `stop()`
+    waits for a pending rotation, so call it before closing the log.
+    """
+
+    def __init__(self, sink) -> None:
+        self.sink = sink
+        self.open_us: list[float] = []           # time rotate() took for each rotation
+        self._q: queue.SimpleQueue = queue.SimpleQueue()
+        self._thread = threading.Thread(target=self._run, name="mrd-log-rotate", daemon=True)
+        self._thread.start()
+
+    def request(self, name: str) -> None:
+        self._q.put(name)
+
+    def stop(self, timeout_s: float = 10.0) -> None:
+        self._q.put(None)
+        self._thread.join(timeout_s)
+
+    def _run(self) -> None:
+        while True:
+            name = self._q.get()
+            if name is None:
+                return
+            t0 = time.perf_counter_ns()
+            try:
+                path = self.sink.rotate(name)
+            except Exception as e:  # noqa: BLE001 - a failed rotation keeps the old file going
+                log.warning("log rotation failed, still writing %s: %s", self.sink.path, e)
+                continue
+            us = (time.perf_counter_ns() - t0) / 1e3
+            self.open_us.append(us)
+            log.info("log rotated to %s (new file opened in %.0f us, off the control loop)", path, us)
 
 
 class ControllerDaemon:
@@ -116,6 +175,11 @@ class ControllerDaemon:
         self.next_gc_ns = now + GC_PERIOD_NS
         self.gc_managed = not gc.isenabled()
         self.last_result = None
+        self.rl = RateLimitedLogger(log, 1.0)        # per-sample warnings: at most one a second per kind
+        self.n_latency = Histogram()                 # latency since the last STATUS= notification
+        self.rotator = LogRotator(log_sink) if log_sink is not None else None
+        stall_after, self.stall_s = cfg["debug.stall_after_s"], cfg["debug.stall_s"]
+        self.stall_at_ns = now + int(stall_after * 1e9) if stall_after > 0 and self.stall_s > 0 else None
 
     # ---------------------------------------------------------------- phases
     def receive(self, deadline_ns: int):
@@ -169,10 +233,14 @@ class ControllerDaemon:
         lat = t_sent - t_rx_ns
         self.h_latency.add(lat)
         self.w_latency.add(lat)
+        self.n_latency.add(lat)
         self.h_compute.add(t1 - t0)
         if lat > self.period_ns:
             self.counters.overruns += 1
             self.window_faults |= self.F.OVERRUN
+            self.rl.warning("overrun", "overrun: command for sample %d sent %.0f us after its receipt (period "
+                            "%.0f us); %d overruns so far", s.counter, lat / 1e3, self.period_ns / 1e3,
+                            self.counters.overruns)
         if r.faults & (FAULT_NONFINITE_INPUT | FAULT_NONFINITE_ESTIMATE):
             self.counters.numeric_faults += 1
             self.window_faults |= self.F.NUMERIC_FAULT
@@ -191,14 +259,8 @@ class ControllerDaemon:
             w("/controller/sample", {"counter": s.counter, "z_def_m": s.z_def_m, "v_def_mps": s.v_def_mps,
                                      "f_d_n": s.f_d_n, "z_s_m": s.z_s_m, "dz_s_mps": s.dz_s_mps,
                                      "i_meas_a": s.i_meas_a}, wall)
-            w("/controller/step", {
-                "step": self.step_index, "counter": s.counter, "s1": r.s1, "current_cmd_a": r.current_a,
-                "current_applied_a": s.i_meas_a, "theta_hat": list(r.theta),
-                "Theta_hat": list(r.Theta) if r.Theta else [math.nan] * 4,
-                "excitation": r.excitation, "excitation_control": r.excitation_control,
-                "frozen_damper": r.frozen, "frozen_control": False, "faults": r.faults,
-                "mode": self.law_name, "state": "running",
-                "timing": {"t_rx_ns": t_rx_ns, "compute_ns": t1 - t0, "latency_ns": lat}}, wall)
+            w("/controller/step", step_record(self.step_index, s, r, self.law_name,
+                                              {"t_rx_ns": t_rx_ns, "compute_ns": t1 - t0, "latency_ns": lat}), wall)
         self.step_index += 1
 
     def periodic(self, now: int) -> None:
@@ -230,6 +292,7 @@ class ControllerDaemon:
                 self.next_status_ns = now + self.status_period_ns
         if now >= self.next_notify_ns:
             self.notifier.status(self.status_line())
+            self.n_latency.reset()
             self.next_notify_ns = now + STATUS_NOTIFY_PERIOD_NS
         self.notifier.watchdog_if_due(now)
         if self.gc_managed and now >= self.next_gc_ns:
@@ -309,17 +372,23 @@ class ControllerDaemon:
         return c
 
     def status_line(self) -> str:
-        h = self.h_latency
-        return (f"{self.S(self.state).name.lower()}: {self.counters.samples} samples, latency p50 "
-                f"{h.percentile_us(0.5):.0f} us p99 {h.percentile_us(0.99):.0f} us, "
-                f"{self.counters.overruns} overruns, {self.counters.rejected} rejected frames, "
-                f"{self.counters.safe_entries} safe-state entries")
+        """The STATUS= text: state, counters and the latency of the samples since the previous one."""
+        n, c = self.n_latency, self.counters
+        if n.count:
+            t = (f"last {n.count} latency p50 {n.percentile_us(0.5):.0f} us p99 {n.percentile_us(0.99):.0f} us "
+                 f"max {n.max_ns / 1e3:.0f} us")
+        else:
+            t = "no samples lately"
+        return (f"{self.S(self.state).name.lower()}: {c.samples} samples, {t}, {c.overruns} overruns, "
+                f"{c.rejected} rejected frames, {c.safe_entries} safe-state entries")
 
     def set_state(self, new, why: str) -> None:
         old = self.state
         self.state = new
         level = "warning" if new == self.S.SAFE else "info"
-        getattr(log, level)("state %s -> %s (%s)", self.S(old).name.lower(), self.S(new).name.lower(), why)
+        # rate-limited per transition: flapping samples must not flood the journal
+        self.rl.log(logging.WARNING if new == self.S.SAFE else logging.INFO, ("state", old, new),
+                    "state %s -> %s (%s)", self.S(old).name.lower(), self.S(new).name.lower(), why)
         self.event(level, "state", self.S(new).name.lower(), f"{self.S(old).name.lower()} -> "
                    f"{self.S(new).name.lower()}: {why}")
 
@@ -332,6 +401,7 @@ class ControllerDaemon:
         return {"samples": self.counters.samples, "latency_us": self.h_latency.summary(),
                 "compute_us": self.h_compute.summary(), "sample_period_us": self.h_period.summary(),
                 "counters": self.counter_dict(),
+                "log_rotation_open_us": list(self.rotator.open_us) if self.rotator is not None else [],
                 "rejections": {k.value: v for k, v in self.assembler.stats.rejections.items() if v},
                 "final_estimates": {"theta_hat": list(self.last_result.theta) if self.last_result else None,
                                     "Theta_hat": list(self.last_result.Theta) if self.last_result else None}}
@@ -343,6 +413,10 @@ class ControllerDaemon:
         self._sample_type = Sample.__new__(Sample)
         clock = self.clock
         while not should_stop():
+            if self.stall_at_ns is not None and clock() >= self.stall_at_ns:
+                self.stall_at_ns = None
+                log.warning("debug.stall_s: stalling the control loop for %.3f s (test hook)", self.stall_s)
+                time.sleep(self.stall_s)
             msg = self.receive(self.next_deadline())
             if msg is not None:
                 self.on_frame(msg, clock())
@@ -354,24 +428,23 @@ class ControllerDaemon:
         return self.shutdown()
 
     def rotate_log(self) -> None:
-        if self.log is None:
+        """SIGHUP: continue the log in <stem>-NNN.mcap; the file is opened by the LogRotator thread."""
+        if self.rotator is None:
             return
         self.counters.rotations += 1
-        stem = self.log.paths[0].stem
-        try:
-            path = self.log.rotate(f"{stem}-{self.counters.rotations:03d}")
-            log.info("log rotated to %s", path)
-        except Exception as e:  # noqa: BLE001 - a failed rotation keeps the old file going
-            log.warning("log rotation failed, still writing %s: %s", self.log.path, e)
+        self.rotator.request(f"{self.log.paths[0].stem}-{self.counters.rotations:03d}")
 
     def shutdown(self) -> dict:
         """Send the fallback current, a Stopping status, and return the run summary."""
         from mrd.wire.bus import send_frame
 
+        self.notifier.stopping()
         self.set_state(self.S.STOPPING, "stop requested")
         fid, data = self.codec.encode_command(self.fallback_a, self.MODE_FALLBACK, self.last_counter)
         send_frame(self.bus, fid, data, self.tx)
         self.send_status(self.clock())
+        if self.rotator is not None:
+            self.rotator.stop()                       # a pending rotation ends before the log is closed
         return self.summary()
 
 
@@ -441,7 +514,6 @@ def _main(argv: list[str]) -> int:
                  sink.path if sink is not None else "nowhere")
         notifier.ready(status=f"running {cfg['controller.law']} on {bus_name}")
         summary = daemon.run(lambda: signals.stop_requested, signals.take_rotate, args.max_samples)
-        notifier.stopping()
     finally:
         gc.enable()
         try:
