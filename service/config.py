@@ -69,6 +69,10 @@ PARAMS = [
     Param("safety.fallback_current_a", float, 0.0, "A", "current sent on the safe-state timer", min=0.0, max=10.0),
     Param("safety.max_counter_delta", int, 3, "frames", "largest accepted alive-counter step (lost frames in between)",
           min=1, max=14),
+    Param("safety.stuck_window", int, 20, "samples", "a sensor value unchanged this long while the piston moves is "
+          "stuck: the samples are rejected", min=2, max=100000),
+    Param("safety.stuck_motion_mps", float, 0.01, "m/s", "piston-velocity change over the window that counts as "
+          "moving (stuck-sensor check)", min=0.0, max=10.0),
     Param("realtime.sched_fifo", bool, False, "", "ask for SCHED_FIFO (warning when not permitted)"),
     Param("realtime.priority", int, 50, "", "SCHED_FIFO priority", min=1, max=99),
     Param("realtime.cpu", int, -1, "", "pin the process to this CPU (-1: no affinity)", min=-1, max=4095),

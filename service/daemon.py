@@ -38,6 +38,7 @@ from mrd.timing import Histogram, setup_realtime
 from service.config import SCHEMA, core_config
 from service.control_law import FAULT_NO_AUTHORITY, FAULT_NONFINITE_ESTIMATE, FAULT_NONFINITE_INPUT
 from service.core import ControllerCore
+from service.plausibility import StuckDetector
 
 log = logging.getLogger("mrd.controller")
 
@@ -74,6 +75,7 @@ class Counters:
     fallback_commands: int = 0
     status_frames: int = 0
     rejected: int = 0
+    stuck_samples: int = 0
     foreign_frames: int = 0
     safe_entries: int = 0
     overruns: int = 0
@@ -141,6 +143,7 @@ class ControllerDaemon:
         self.law_name = cfg["controller.law"]
         self.assembler = codec.sample_assembler(cfg["safety.max_counter_delta"])
         self.own = OwnFrameFilter((codec.CURRENT_COMMAND_ID, codec.CONTROLLER_STATUS_ID))
+        self.stuck = StuckDetector(cfg["safety.stuck_window"], cfg["safety.stuck_motion_mps"])
         self.tx = TxStats()
         self.log = log_sink
         self.log_frames = bool(cfg["log.frames"]) and log_sink is not None
@@ -210,6 +213,17 @@ class ControllerDaemon:
             if self.log is not None:
                 self.log.write("/events", {"level": "warning", "kind": "rejected_frame", "code": str(r.reason),
                                            "message": r.text}, time.time_ns())
+            return
+        stuck = self.stuck.check(r)
+        if stuck is not None:
+            self.counters.rejected += 1
+            self.counters.stuck_samples += 1
+            self.window_faults |= self.F.BAD_FRAMES
+            if self.log is not None:
+                self.log.write("/events", {"level": "warning", "kind": "rejected_sample", "code": "stuck_sensor",
+                                           "message": f"sample {r.counter}: {stuck} unchanged for "
+                                                      f"{self.stuck.window} samples while the piston moves"},
+                               time.time_ns())
             return
         self.on_sample(r, t_rx_ns)
 
