@@ -746,14 +746,19 @@ def _records(path: str | os.PathLike, report: LogReadReport) -> Iterator[Any]:
 
 def iter_messages(path: str | os.PathLike, topics: Iterable[str] | None = None, *,
                   report: LogReadReport | None = None, order: str = "file",
-                  reorder_window_ns: int = 1_000_000_000) -> Iterator[LogMessage]:
-    """Yield the decoded messages of `path` (see `iter_log`) as `LogMessage` tuples, with sequence."""
+                  reorder_window_ns: int = 1_000_000_000,
+                  on_record: Callable[[Any], None] | None = None) -> Iterator[LogMessage]:
+    """Yield the decoded messages of `path` (see `iter_log`) as `LogMessage` tuples, with sequence.
+
+    on_record: called with every mcap `Attachment` and `Metadata` record met on the way, in file order
+    (this writer puts attachments before the first message), so one pass reads both.
+    """
     if order not in ("file", "log_time"):
         raise LogError(f"iter_log order {order!r} must be 'file' or 'log_time'")
     rep = report if report is not None else LogReadReport()
     wanted = None if topics is None else set([topics] if isinstance(topics, str) else topics)
     _open_checked(Path(path)).close()  # a missing or non-MCAP file fails here, not at the first next()
-    gen = _decoded(path, wanted, rep)
+    gen = _decoded(path, wanted, rep, on_record)
     if order == "log_time":
         gen = _reordered(gen, reorder_window_ns)
     return gen
