@@ -111,7 +111,7 @@ BUILTIN: dict[str, dict] = {
             {"kind": "corrupt_crc", "start_s": 0.6, "duration_s": 0.2, "frame": "damper", "probability": 0.05, "seed": 4},
             {"kind": "counter_jump", "start_s": 1.0, "duration_s": 0.001, "frame": "both", "jump": 3},
             {"kind": "silence", "start_s": 1.3, "duration_s": 0.05},
-            {"kind": "stuck", "start_s": 1.6, "duration_s": 0.1, "signal": "f_d_n"},
+            {"kind": "stuck", "start_s": 0.82, "duration_s": 0.08, "signal": "f_d_n"},
             {"kind": "out_of_range", "start_s": 1.9, "duration_s": 0.01, "signal": "v_def_mps", "value": 50.0},
             {"kind": "delay", "start_s": 2.2, "duration_s": 0.1, "frame": "both", "delay_ms": 3.0},
         ],

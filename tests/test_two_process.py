@@ -1,0 +1,117 @@
+"""Controller daemon and plant emulator as two real processes on one bus (issue 4).
+
+Cross-process tests run over python-can udp_multicast inside a private network namespace that the test
+harness creates (marker netns); in-process tests use python-can's virtual bus.
+"""
+import threading
+
+import can
+import pytest
+
+from mrd.sim import run as sim_run
+from mrd.wire.codec import Codec
+from mrd.wire.quantize import SensorWire
+from plant_emulator.emulator import SCHEMA as PLANT_SCHEMA, PlantEmulator
+from plant_emulator.scenarios import load_scenario
+from service.config import SCHEMA as CTRL_SCHEMA
+from service.core import CoreConfig
+from service.daemon import ControllerDaemon
+
+from _pair import run_pair
+
+
+def sim_commands(scenario: str, duration: float, controller: str = "adaptive"):
+    return sim_run(load_scenario(scenario, duration), CoreConfig(controller=controller), wire=SensorWire(Codec())).commands
+
+
+def in_process_lockstep(scenario: str, duration: float, controller_sets=(), channel="lockstep"):
+    ccfg = CTRL_SCHEMA.load(None, ["log.enabled=false", *controller_sets])
+    pcfg = PLANT_SCHEMA.load(None, ["run.mode=lockstep", f"scenario.duration_s={duration}", "log.enabled=false"])
+    bc = can.Bus(interface="virtual", channel=channel)
+    bp = can.Bus(interface="virtual", channel=channel)
+    try:
+        d = ControllerDaemon(ccfg, bc, Codec())
+        stop = [False]
+        th = threading.Thread(target=lambda: d.run(lambda: stop[0]), daemon=True)
+        th.start()
+        emu = PlantEmulator(pcfg, load_scenario(scenario), bp, Codec())
+        assert emu.wait_for_controller(5, lambda: False), "controller sent no status frames"
+        summary = emu.run(lambda: False)
+        stop[0] = True
+        th.join(10)
+        return emu.commands_seq, summary, d.summary()
+    finally:
+        bc.shutdown()
+        bp.shutdown()
+
+
+@pytest.mark.parametrize("scenario, controller", [("bump", "adaptive"), ("iso-c", "skyhook")])
+def test_in_process_lockstep_equals_mrd_sim(scenario, controller):
+    cmds, summary, ctl = in_process_lockstep(scenario, 0.4, [f"controller.law={controller}"])
+    assert summary["lockstep_timeouts"] == 0 and summary["missing_commands"] == 0
+    assert cmds == sim_commands(scenario, 0.4, controller)
+    assert ctl["counters"]["rejected"] == 0
+
+
+@pytest.mark.netns
+def test_lockstep_over_udp_multicast_is_deterministic_and_equals_mrd_sim(tmp_path):
+    a = run_pair(tmp_path / "a", "bump", "lockstep", 0.5)
+    b = run_pair(tmp_path / "b", "bump", "lockstep", 0.5)
+    for r in (a, b):
+        assert r["plant_rc"] == 0 and r["controller_rc"] == 0, r["controller_stderr"] + r["plant_stderr"]
+        assert r["plant-summary"]["lockstep_timeouts"] == 0
+    assert len(a["commands"]) == 501
+    assert a["commands"] == b["commands"]
+    assert a["commands"] == sim_commands("bump", 0.5)
+    # the controller saw every sample exactly once and answered each
+    assert a["controller-summary"]["samples"] == 501
+    assert a["controller-summary"]["counters"]["rejected"] == 0
+
+
+@pytest.mark.netns
+def test_realtime_over_udp_multicast(tmp_path):
+    r = run_pair(tmp_path, "bump", "realtime", 1.0)
+    assert r["plant_rc"] == 0 and r["controller_rc"] == 0, r["controller_stderr"] + r["plant_stderr"]
+    ps, cs = r["plant-summary"], r["controller-summary"]
+    assert ps["samples"] == 1001
+    # generous: a shared 2-core VM; the benchmark reports the real figures
+    assert ps["missing_commands"] < 0.1 * ps["samples"]
+    assert cs["samples"] >= 0.9 * ps["samples"]
+    assert ps["deadline_lateness_us"]["p50_us"] < 1000
+    assert cs["latency_us"]["p50_us"] < 5000
+    # with commands nearly always in time, the realtime run stays close to the deterministic one
+    sim = sim_commands("bump", 1.0)
+    close = sum(abs(x - y) < 1e-3 for x, y in zip(r["commands"], sim)) / len(sim)
+    assert close > 0.5
+
+
+@pytest.mark.netns
+def test_faults_are_detected_counted_and_ridden_through(tmp_path):
+    from mrd.mcaplog import iter_log
+
+    r = run_pair(tmp_path, "faults", "realtime")
+    assert r["plant_rc"] == 0 and r["controller_rc"] == 0, r["controller_stderr"] + r["plant_stderr"]
+    inj = r["plant-summary"]["faults_injected"]
+    cs = r["controller-summary"]
+    rej = cs["rejections"]
+    c = cs["counters"]
+    assert inj["corrupted_frames"] > 0 and rej.get("bad_crc", 0) == inj["corrupted_frames"]
+    assert inj["out_of_range_samples"] > 0 and rej.get("out_of_range", 0) == inj["out_of_range_samples"]
+    assert inj["dropped_frames"] > 0 and rej.get("incomplete_sample", 0) >= inj["dropped_frames"]
+    assert inj["counter_jumps"] == 1 and rej.get("counter_jump", 0) >= 1
+    assert inj["silenced_samples"] > 0 and c["safe_entries"] >= 1 and c["fallback_commands"] > 0
+    assert inj["stuck_samples"] > 0 and c["stuck_samples"] > 0
+    # the controller left the safe state and kept controlling after the silence (1.30-1.35 s)
+    events = [m for _, _, m in iter_log(tmp_path / "controller.mcap", ["/events"]) if m["kind"] == "state"]
+    codes = [e["code"] for e in events]
+    assert "safe" in codes and codes[-1] == "stopping" and "running" in codes[codes.index("safe"):]
+    # no bad sample reached the core: every stepped sample is plausible and no force value repeats while
+    # the piston moves for longer than the stuck window
+    samples = [m for _, _, m in iter_log(tmp_path / "controller.mcap", ["/controller/sample"])]
+    assert all(abs(s["v_def_mps"]) <= 5.0 for s in samples)
+    run, longest = 1, 1
+    for p, q in zip(samples, samples[1:]):
+        run = run + 1 if (q["f_d_n"] == p["f_d_n"] and abs(q["v_def_mps"]) > 0.05) else 1
+        longest = max(longest, run)
+    assert longest <= 21
+    assert cs["samples"] > 0.8 * r["plant-summary"]["samples"]
