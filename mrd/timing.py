@@ -11,6 +11,7 @@ from __future__ import annotations
 import gc
 import logging
 import os
+import sys
 import time
 from array import array
 
@@ -107,12 +108,18 @@ def sleep_until_ns(deadline_ns: int, spin_ns: int = 200_000, clock=time.monotoni
         pass
 
 
-def setup_realtime(sched_fifo: bool, priority: int, cpu: int, gc_freeze: bool, logger=log) -> dict:
+def setup_realtime(sched_fifo: bool, priority: int, cpu: int, gc_freeze: bool, logger=log,
+                   switch_interval_s: float = 1e-4) -> dict:
     """Apply the optional real-time settings; every refusal is a warning, never an error.
 
     Returns what was obtained, for the run metadata.
     """
     got = {"sched_fifo": False, "cpu": None, "gc": "on"}
+    # The MCAP writer thread shares the GIL with the loop. A thread waking from recv()/sleep() waits up to
+    # the switch interval (5 ms by default) for the GIL; 100 us bounds that wait at a small cost in
+    # switching overhead.
+    sys.setswitchinterval(switch_interval_s)
+    got["switch_interval_s"] = switch_interval_s
     if cpu >= 0:
         try:
             os.sched_setaffinity(0, {cpu})
