@@ -277,10 +277,12 @@ class ControllerDaemon:
                                               {"t_rx_ns": t_rx_ns, "compute_ns": t1 - t0, "latency_ns": lat}), wall)
         self.step_index += 1
 
-    def periodic(self, now: int) -> None:
-        """Safe-state timer, status frames, sd_notify, GC in slack time."""
-        from mrd.wire.bus import send_frame
+    def check_timeout(self, now: int) -> None:
+        """Enter the safe state when no valid sample came for safety.sample_timeout_ms.
 
+        Called before a received frame is used as well as from periodic(): the resync that comes with
+        the safe state must happen before the first frame after the silence, not between the two
+        frames of that sample (which would lose the sample and, in lockstep, stall the plant)."""
         S = self.S
         missing_since = self.last_sample_ns if self.last_sample_ns is not None else self.start_ns
         if self.state in (S.INIT, S.RUNNING) and now - missing_since > self.timeout_ns:
@@ -288,6 +290,13 @@ class ControllerDaemon:
             self.counters.safe_entries += 1
             self.assembler.resync()
             self.next_safe_ns = now
+
+    def periodic(self, now: int) -> None:
+        """Safe-state timer, status frames, sd_notify, GC in slack time."""
+        from mrd.wire.bus import send_frame
+
+        S = self.S
+        self.check_timeout(now)
         if self.state == S.SAFE and now >= self.next_safe_ns:
             fid, data = self.codec.encode_command(self.fallback_a, self.MODE_FALLBACK, self.last_counter)
             send_frame(self.bus, fid, data, self.tx)
@@ -433,7 +442,9 @@ class ControllerDaemon:
                 time.sleep(self.stall_s)
             msg = self.receive(self.next_deadline())
             if msg is not None:
-                self.on_frame(msg, clock())
+                t_rx = clock()
+                self.check_timeout(t_rx)
+                self.on_frame(msg, t_rx)
             self.periodic(clock())
             if take_rotate():
                 self.rotate_log()
