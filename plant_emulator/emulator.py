@@ -99,6 +99,7 @@ class PlantEmulator:
         self.late_commands = 0
         self.missing_commands = 0
         self.lockstep_timeouts = 0
+        self.deadline_slips = 0
         self.commands = 0
         self.fallback_commands = 0
         self.rejected = 0
@@ -239,7 +240,13 @@ class PlantEmulator:
                         break
                     self.handle(msg, clock(), k)
                 sleep_until_ns(next_ns, self.spin_ns, clock)
-                self.h_lateness.add(clock() - next_ns)
+                late = clock() - next_ns
+                self.h_lateness.add(late)
+                if late > 2 * self.period_ns:
+                    # fell behind (a stall): re-anchor the schedule instead of bursting samples to catch up;
+                    # plant time still advances one period per sample
+                    self.deadline_slips += 1
+                    next_ns = clock()
             if not self.answered[c]:
                 self.missing_commands += 1
             # phase 3: advance with the held command, like a coil driver
@@ -285,6 +292,7 @@ class PlantEmulator:
                 "round_trip_us": self.h_rtt.summary(), "deadline_lateness_us": self.h_lateness.summary(),
                 "late_commands": self.late_commands, "late_share": self.late_commands / n if n else None,
                 "missing_commands": self.missing_commands, "lockstep_timeouts": self.lockstep_timeouts,
+                "deadline_slips": self.deadline_slips,
                 "commands": self.commands, "fallback_commands": self.fallback_commands,
                 "coil_fallback_periods": self.applied_fallback, "rejected_frames": self.rejected,
                 "faults_injected": self.faults.counts.as_dict(), "tx": {"sent": self.tx.sent, "dropped": self.tx.dropped,
