@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: run test bench venv clean
+.PHONY: run test test-vcan bench venv clean
 
 venv: $(STAMP)
 
@@ -15,10 +15,14 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 run: $(STAMP)
-	$(VENV)/bin/mrd-sim --scenario bump --controller adaptive
+	$(VENV)/bin/mrd-rig --scenario bump --controllers adaptive,gradient,passive,skyhook
 
 test: $(STAMP)
 	$(PY) -m pytest -q
+
+# Real SocketCAN: on the host when it has vcan, else inside one virtme-ng VM (see docs/vcan.md)
+test-vcan: $(STAMP)
+	tests/vm/run_vcan_suite.sh
 
 bench: $(STAMP)
 	$(PY) bench/run_all.py

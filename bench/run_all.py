@@ -1,0 +1,20 @@
+"""Run every benchmark and print its figures (nothing is asserted). `make bench`.
+
+Each benchmark is also runnable alone: bench/bench_core.py, bench_codec.py, bench_mcaplog.py,
+bench_replay.py, bench_rig.py (60 s real-time run over udp_multicast in a private namespace).
+"""
+import subprocess
+import sys
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+ORDER = ["bench_core.py", "bench_codec.py", "bench_mcaplog.py", "bench_replay.py", "bench_rig.py"]
+
+rc = 0
+for name in ORDER:
+    path = HERE / name
+    if not path.exists():
+        continue
+    print(f"\n=== {name} ===", flush=True)
+    rc |= subprocess.call([sys.executable, str(path)])
+sys.exit(rc)
