@@ -21,8 +21,10 @@ test: $(STAMP)
 	$(PY) -m pytest -q
 
 # Real SocketCAN: on the host when it has vcan, else inside one virtme-ng VM (see docs/vcan.md)
+# (exit 77 from the script: a prerequisite is missing; reported as a skip)
 test-vcan: $(STAMP)
-	tests/vm/run_vcan_suite.sh
+	@rc=0; tests/vm/run_vcan_suite.sh || rc=$$?; \
+	if [ $$rc = 77 ]; then echo "vcan suite SKIPPED: a prerequisite is missing (see above)"; rc=0; fi; exit $$rc
 
 bench: $(STAMP)
 	$(PY) bench/run_all.py
