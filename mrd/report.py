@@ -380,7 +380,8 @@ def _pct(v: float, width: int) -> str:
     if not math.isfinite(v):
         return "n/a".rjust(width)
     a = abs(v)
-    s = f"{v:+.3f}" if a < 10 else f"{v:+.2f}" if a < 100 else f"{v:+.1f}" if a < 1e4 else f"{v:+.0e}"
+    s = (f"{v:+.3f}" if round(a, 3) < 10 else f"{v:+.2f}" if round(a, 2) < 100 else f"{v:+.1f}"
+         if round(a, 1) < 1e4 else f"{v:+.0e}")
     return s.rjust(width)
 
 

@@ -202,6 +202,7 @@ def test_table_has_every_controller_and_fits_100_columns():
     assert row[1] == "0.0500" and row[5] == "-12.48" and row[6] == "+11.00" and row[7] == "+0.000" and row[8] == "-0.7000"
     assert row[9:] == ["81.5", "240.0", "7/1"]
     assert next(x for x in lines if x.startswith("passive")).split()[8] == "n/a"
+    assert report._pct(-99.99984, 7).strip() == "-100.0" and report._pct(9.9996, 7).strip() == "+10.00"
     assert "ValueError: no data" in t
 
 
