@@ -14,6 +14,11 @@ Values are parsed as int, float, true/false, else kept as strings. Known keys: `
 python-can unchanged. `allow_network=true` lets udp_multicast run outside a private network
 namespace (refused by default: it would send to the LAN; see mrd.netns).
 
+Receive filters (opt-in): `receive_filter=true` makes `open_bus` install python-can `can_filters`
+for exactly the standard IDs the caller says it receives (`open_bus(..., receive_ids=...)`; both
+daemons pass theirs). On SocketCAN these are kernel filters: other IDs never reach the process.
+`receive_ids=0x100+0x101` in the spec names the IDs explicitly (and wins over the caller's).
+
 With no spec (None or ""): $MRD_BUS, else python-can's own configuration (can.rc, CAN_INTERFACE /
 CAN_CHANNEL / CAN_BITRATE, ~/.canrc), else `socketcan:vcan0`.
 
@@ -160,14 +165,37 @@ def _python_can_config() -> dict[str, Any] | None:
     return cfg if cfg.get("interface") else None
 
 
-def open_bus(spec: str | BusSpec | None = None, **kw: Any):
+def receive_filters(ids) -> list[dict[str, Any]]:
+    """python-can `can_filters` passing exactly these standard (11-bit) IDs."""
+    return [{"can_id": int(i), "can_mask": 0x7FF, "extended": False} for i in ids]
+
+
+def _parse_ids(text: Any, bs: BusSpec) -> list[int]:
+    try:
+        return [int(t, 0) for t in str(text).split("+") if t.strip()]
+    except ValueError:
+        raise BusSpecError(f"bus spec {bs}: receive_ids={text!r} is not a list of IDs such as "
+                           "0x100+0x101") from None
+
+
+def open_bus(spec: str | BusSpec | None = None, receive_ids=None, **kw: Any):
     """Open the bus named by `spec` (see module doc); keyword arguments override spec options.
+    `receive_ids`: the standard IDs the caller receives, installed as receive filters when the spec
+    has `receive_filter=true` (a spec `receive_ids=A+B` overrides them).
     Returns a can.BusABC. Raises BusOpenError with the actionable one-line message."""
     import can
 
     bs = spec if isinstance(spec, BusSpec) else parse_bus_spec(spec)
     opts = {**bs.options, **kw}
     allow_network = bool(opts.pop("allow_network", False))
+    want_filter = bool(opts.pop("receive_filter", False))
+    if "receive_ids" in opts:
+        receive_ids, want_filter = _parse_ids(opts.pop("receive_ids"), bs), True
+    if want_filter:
+        if receive_ids is None:
+            raise BusSpecError(f"bus spec {bs}: receive_filter=true but no IDs to receive; "
+                               "add receive_ids=0x100+0x101")
+        opts["can_filters"] = receive_filters(receive_ids)
     if bs.interface == "udp_multicast":
         if not allow_network and not in_private_netns():
             raise BusOpenError(
@@ -230,7 +258,8 @@ def _explain(bs: BusSpec, e: BaseException) -> str:
 @dataclass(slots=True)
 class TxStats:
     """Send counters. `enobufs` counts ENOBUFS / full-buffer events, `retries` the extra attempts,
-    `dropped` frames given up on, `errors` other send failures (last one in `last_error`)."""
+    `dropped` frames given up on, `errors` other send failures (last one in `last_error`,
+    its errno in `last_errno`)."""
 
     sent: int = 0
     enobufs: int = 0
@@ -238,6 +267,7 @@ class TxStats:
     dropped: int = 0
     errors: int = 0
     last_error: str = ""
+    last_errno: int | None = None   # errno of the last other failure (ENETDOWN, ENXIO, ...)
 
 
 def _is_buffer_full(e: BaseException) -> bool:
@@ -265,6 +295,7 @@ def send_frame(bus, arbitration_id: int, data: bytes, stats: TxStats, *,
                 stats.errors += 1
                 stats.dropped += 1
                 stats.last_error = str(e).splitlines()[0] if str(e) else type(e).__name__
+                stats.last_errno = _errno_of(e)
                 return False
             stats.enobufs += 1
             if attempt == max_retries:
