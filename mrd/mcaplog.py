@@ -51,9 +51,8 @@ from importlib import metadata as _im
 from pathlib import Path
 from typing import IO, Any, Callable, Iterable, Iterator
 
-from mcap.exceptions import InvalidMagic, McapError
+from mcap.exceptions import McapError
 from mcap.records import Attachment, Channel, Footer, Message, Metadata, Schema, Statistics
-from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from . import logschemas
@@ -712,36 +711,132 @@ def _open_checked(p: Path) -> IO[bytes]:
     return f
 
 
+_MAGIC = b"\x89MCAP0\r\n"
+_REC_HEAD = struct.Struct("<BQ")            # opcode, record length
+_CHUNK_HEAD = struct.Struct("<QQQII")       # start, end, uncompressed size, uncompressed crc, compression len
+_MSG_HEAD = struct.Struct("<HIQQ")          # channel id, sequence, log time, publish time
+_OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 0x02, 0x03, 0x04, 0x05, 0x06
+_OP_MESSAGE_INDEX, _OP_ATTACHMENT, _OP_STATISTICS, _OP_METADATA, _OP_DATA_END = 0x07, 0x09, 0x0B, 0x0C, 0x0F
+_RECORD_LIMIT = 1 << 30                     # a damaged length field must not make us allocate gigabytes
+
+
+def _parse(cls: Any, body: bytes) -> Any:
+    from io import BytesIO
+
+    from mcap.data_stream import ReadDataStream
+    return cls.read(ReadDataStream(BytesIO(body)))
+
+
+def _decompress(compression: str, data: bytes, size: int) -> bytes:
+    if compression == "zstd":
+        import zstandard
+        return zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
+    if compression == "lz4":
+        import lz4.frame
+        return lz4.frame.decompress(data)
+    if compression == "":
+        return data
+    raise McapError(f"unsupported chunk compression {compression!r}")
+
+
+def _chunk_records(body: bytes) -> Iterator[Any]:
+    """The Schema, Channel and Message records of one Chunk record body (CRC checked)."""
+    import zlib
+
+    _, _, size, crc, clen = _CHUNK_HEAD.unpack_from(body, 0)
+    compression = body[32:32 + clen].decode()
+    (rlen,) = struct.unpack_from("<Q", body, 32 + clen)
+    data = _decompress(compression, body[40 + clen:40 + clen + rlen], size)
+    if crc and zlib.crc32(data) != crc:
+        raise McapError(f"chunk CRC mismatch (expected {crc:#010x}, got {zlib.crc32(data):#010x})")
+    head, msg_head = _REC_HEAD.unpack_from, _MSG_HEAD.unpack_from
+    pos, n = 0, len(data)
+    while pos < n:
+        op, ln = head(data, pos)
+        pos += 9
+        if op == _OP_MESSAGE:
+            ch, seq, lt, pt = msg_head(data, pos)
+            yield Message(channel_id=ch, sequence=seq, log_time=lt, publish_time=pt, data=data[pos + 22:pos + ln])
+        elif op == _OP_CHANNEL:
+            yield _parse(Channel, data[pos:pos + ln])
+        elif op == _OP_SCHEMA:
+            yield _parse(Schema, data[pos:pos + ln])
+        pos += ln
+    if pos != n:
+        raise McapError("chunk records overrun the chunk")
+
+
 def _records(path: str | os.PathLike, report: LogReadReport) -> Iterator[Any]:
     """Yield the MCAP records of `path` in file order; stop quietly at a cut or damaged end.
 
-    LogError (one line) when the file is missing, empty or not MCAP. Sets report.complete when the
-    footer is reached, report.truncated/error otherwise.
+    Chunk contents come out as their Schema, Channel and Message records; message indexes and other
+    summary-only records are skipped. LogError (one line) when the file is missing, empty or not
+    MCAP. Sets report.complete when the footer (and trailing magic) is reached, report.truncated and
+    report.error otherwise. CRCs (chunks, data section) are checked: a damaged chunk ends the read.
+    A small struct-based parser rather than mcap's StreamReader, which costs ~40 us per message
+    record in pure Python (replay reads ~5 records per controller step).
     """
+    import zlib
+
     p = Path(path)
     report.path = str(p)
     f = _open_checked(p)
+
+    def cut(why: str) -> None:
+        report.truncated, report.error = True, why
+
     with f:
-        f.seek(0)
-        # record_size_limit: a cut or damaged length field must not make us allocate gigabytes
-        reader = StreamReader(f, validate_crcs=True, record_size_limit=1 << 30)
-        it = reader.records
+        read = f.read
+        crc = zlib.crc32(_MAGIC)
+        data_section = True
+        offset = 8
         while True:
+            head = read(9)
+            if len(head) < 9:
+                cut(f"file ends at byte {offset + len(head)} without a footer (writer killed or file cut)")
+                return
+            op, length = _REC_HEAD.unpack(head)
+            if length > _RECORD_LIMIT:
+                cut(f"record at byte {offset} has a damaged length ({length} bytes)")
+                return
+            body = read(length)
+            if len(body) < length:
+                cut(f"record at byte {offset} is cut ({len(body)} of {length} bytes; writer killed or file cut)")
+                return
             try:
-                rec = next(it)
-            except StopIteration:
-                report.complete = True
-                return
-            except InvalidMagic as e:  # trailing magic damaged after a footer
-                report.truncated, report.error = True, str(e)
-                return
+                if op == _OP_DATA_END:
+                    (want,) = struct.unpack_from("<I", body, 0)
+                    if want and want != crc:
+                        cut(f"data section CRC mismatch (expected {want:#010x}, got {crc:#010x})")
+                        return
+                    data_section = False
+                elif data_section:
+                    crc = zlib.crc32(body, zlib.crc32(head, crc))
+                if op == _OP_CHUNK:
+                    recs = list(_chunk_records(body))
+                elif op == _OP_MESSAGE:
+                    ch, seq, lt, pt = _MSG_HEAD.unpack_from(body, 0)
+                    recs = [Message(channel_id=ch, sequence=seq, log_time=lt, publish_time=pt, data=body[22:])]
+                elif op in _PARSED:
+                    recs = [_parse(_PARSED[op], body)]
+                else:
+                    recs = ()
             except _TRUNCATION_ERRORS as e:
-                report.truncated = True
-                report.error = f"{type(e).__name__}: {e}" if str(e) else type(e).__name__
+                cut(f"record at byte {offset} is damaged: " + (f"{type(e).__name__}: {e}" if str(e) else type(e).__name__))
                 return
-            if isinstance(rec, Footer):
+            yield from recs
+            offset += 9 + length
+            if op == _OP_FOOTER:
+                tail = read(8)
+                if tail != _MAGIC:
+                    cut(f"trailing magic after the footer is damaged ({tail!r})")
+                    return
                 report.complete = True
-            yield rec
+                return
+
+
+_PARSED = {_OP_FOOTER: Footer, _OP_SCHEMA: Schema, _OP_CHANNEL: Channel, _OP_ATTACHMENT: Attachment,
+           _OP_STATISTICS: Statistics, _OP_METADATA: Metadata}
 
 
 def iter_messages(path: str | os.PathLike, topics: Iterable[str] | None = None, *,
@@ -769,7 +864,7 @@ def _decoded(path: str | os.PathLike, wanted: set[str] | None, rep: LogReadRepor
     """Decode the messages of `path`; `side` receives every Attachment and Metadata record."""
     schemas: dict[int, str] = {}
     channels: dict[int, tuple[str, str]] = {}
-    loads = json.loads
+    loads = json.JSONDecoder().decode  # on str: json.loads(bytes) costs ~2x (encoding detection)
     for rec in _records(path, rep):
         if isinstance(rec, Message):
             ch = channels.get(rec.channel_id)
@@ -781,7 +876,7 @@ def _decoded(path: str | os.PathLike, wanted: set[str] | None, rep: LogReadRepor
             if wanted is not None and topic not in wanted:
                 continue
             try:
-                data = loads(rec.data)
+                data = loads(rec.data.decode())
             except ValueError:
                 rep.bad_json += 1
                 continue
