@@ -18,6 +18,7 @@ periodic deadline.
 from __future__ import annotations
 
 import argparse
+import errno
 import gc
 import json
 import logging
@@ -45,6 +46,8 @@ log = logging.getLogger("mrd.controller")
 PROG = "mrd-controller"
 STATUS_NOTIFY_PERIOD_NS = 1_000_000_000
 GC_PERIOD_NS = 1_000_000_000
+BUS_REOPEN_PERIOD_NS = 1_000_000_000
+BUS_GONE_ERRNOS = frozenset((errno.ENXIO, errno.ENODEV))  # interface deleted: the socket never recovers
 
 
 def default_run_id() -> str:
@@ -83,6 +86,8 @@ class Counters:
     recv_errors: int = 0
     gc_runs: int = 0
     rotations: int = 0
+    bus_reopens: int = 0
+    bus_reopen_failures: int = 0
 
 
 class LogRotator:
@@ -132,7 +137,7 @@ class ControllerDaemon:
     """
 
     def __init__(self, cfg, bus, codec, log_sink=None, notifier: Notifier | None = None,
-                 clock=time.monotonic_ns, bus_name: str = ""):
+                 clock=time.monotonic_ns, bus_name: str = "", reopen_bus=None):
         from mrd.wire.bus import OwnFrameFilter, TxStats
 
         self.cfg = cfg
@@ -145,6 +150,11 @@ class ControllerDaemon:
         self.own = OwnFrameFilter((codec.CURRENT_COMMAND_ID, codec.CONTROLLER_STATUS_ID))
         self.stuck = StuckDetector(cfg["safety.stuck_window"], cfg["safety.stuck_motion_mps"])
         self.tx = TxStats()
+        # `reopen_bus()` opens the bus again; called (at most once a second) when the interface is gone
+        self.reopen_bus = reopen_bus
+        self.bus_gone = False
+        self.next_reopen_ns = 0
+        self.prev_tx_errors = 0
         self.log = log_sink
         self.log_frames = bool(cfg["log.frames"]) and log_sink is not None
         self.notifier = notifier or Notifier(None)
@@ -192,8 +202,14 @@ class ControllerDaemon:
         try:
             msg = self.bus.recv(max(left, 0) / 1e9)
         except Exception as e:  # noqa: BLE001 - any backend error: count, report, keep the loop alive
+            from mrd.wire.bus import _errno_of
+
             self.counters.recv_errors += 1
             self.event("warning", "bus", "recv_error", f"receive failed on {self.bus_name}: {e}")
+            self.rl.warning("recv_error", "receive failed on %s: %s (%d receive errors so far)", self.bus_name,
+                            e, self.counters.recv_errors)
+            if _errno_of(e) in BUS_GONE_ERRNOS:
+                self.bus_gone = True
             time.sleep(min(max(left, 0), self.period_ns) / 1e9)
             return None
         if msg is None or not self.own.keep(msg):
@@ -295,11 +311,41 @@ class ControllerDaemon:
             self.counters.safe_entries += 1
             self.assembler.resync()
             h = self.half_sample
-            if h is not None and now - h[0] <= self.period_ns:
-                # the timeout expired between the two frames of a sample: keep its first half
+            if h is not None and now - h[0] <= self.timeout_ns:
+                # the timeout expired between the two frames of a sample: keep its (recent) first half
                 m = h[1]
                 self.assembler.feed(m.arbitration_id, m.data, m.is_extended_id, m.dlc)
             self.next_safe_ns = now
+
+    def check_bus(self, now: int) -> None:
+        """Report send failures (rate-limited) and reopen the bus when its interface went away.
+
+        A SocketCAN socket whose interface was deleted keeps failing (ENXIO) even after an interface of
+        the same name is back, since it is bound to the old ifindex; link down/up needs no reopen."""
+        tx = self.tx
+        if tx.errors != self.prev_tx_errors:
+            self.prev_tx_errors = tx.errors
+            self.rl.warning("tx_error", "send failed on %s: %s (%d send errors so far)", self.bus_name,
+                            tx.last_error, tx.errors)
+            if tx.last_errno in BUS_GONE_ERRNOS:
+                self.bus_gone = True
+        if not self.bus_gone or self.reopen_bus is None or now < self.next_reopen_ns:
+            return
+        self.next_reopen_ns = now + BUS_REOPEN_PERIOD_NS
+        try:
+            new = self.reopen_bus()
+        except Exception as e:  # noqa: BLE001 - still gone: keep the safe state, retry in a second
+            self.counters.bus_reopen_failures += 1
+            self.rl.warning("bus_reopen", "cannot reopen %s yet: %s", self.bus_name, e)
+            return
+        old, self.bus, self.bus_gone = self.bus, new, False
+        try:
+            old.shutdown()
+        except Exception:  # noqa: BLE001
+            pass
+        self.counters.bus_reopens += 1
+        log.warning("bus %s reopened (its interface had gone away)", self.bus_name)
+        self.event("warning", "bus", "reopened", f"bus {self.bus_name} reopened after its interface went away")
 
     def periodic(self, now: int) -> None:
         """Safe-state timer, status frames, sd_notify, GC in slack time."""
@@ -307,6 +353,7 @@ class ControllerDaemon:
 
         S = self.S
         self.check_timeout(now)
+        self.check_bus(now)
         if self.state == S.SAFE and now >= self.next_safe_ns:
             fid, data = self.codec.encode_command(self.fallback_a, self.MODE_FALLBACK, self.last_counter)
             send_frame(self.bus, fid, data, self.tx)
@@ -399,6 +446,7 @@ class ControllerDaemon:
         c = vars(self.counters).copy()
         c.update({f"rx_{k.value}": v for k, v in self.assembler.stats.rejections.items()})
         c.update(tx_sent=self.tx.sent, tx_dropped=self.tx.dropped, tx_enobufs=self.tx.enobufs,
+                 tx_errors=self.tx.errors, tx_last_error=self.tx.last_error,
                  lost_frames=self.assembler.stats.lost_frames)
         if self.log is not None:
             c["log_dropped"] = self.log.dropped
