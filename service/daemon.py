@@ -446,7 +446,7 @@ class ControllerDaemon:
         c = vars(self.counters).copy()
         c.update({f"rx_{k.value}": v for k, v in self.assembler.stats.rejections.items()})
         c.update(tx_sent=self.tx.sent, tx_dropped=self.tx.dropped, tx_enobufs=self.tx.enobufs,
-                 tx_errors=self.tx.errors, tx_last_error=self.tx.last_error,
+                 tx_errors=self.tx.errors,
                  lost_frames=self.assembler.stats.lost_frames)
         if self.log is not None:
             c["log_dropped"] = self.log.dropped
@@ -481,7 +481,7 @@ class ControllerDaemon:
     def summary(self) -> dict:
         return {"samples": self.counters.samples, "latency_us": self.h_latency.summary(),
                 "compute_us": self.h_compute.summary(), "sample_period_us": self.h_period.summary(),
-                "counters": self.counter_dict(),
+                "counters": self.counter_dict(), "tx_last_error": self.tx.last_error,
                 "log_rotation_open_us": list(self.rotator.open_us) if self.rotator is not None else [],
                 "rejections": {k.value: v for k, v in self.assembler.stats.rejections.items() if v},
                 "final_estimates": {"theta_hat": list(self.last_result.theta) if self.last_result else None,
@@ -580,17 +580,20 @@ def _main(argv: list[str]) -> int:
         except LogError as e:
             raise cli.InputError(str(e)) from None
     spec = cfg["bus.spec"] or None
+    receive_ids = (codec.DAMPER_SENSORS_ID, codec.BODY_SENSORS_ID)   # filtered only with receive_filter=true
     try:
-        bus = open_bus(spec)
+        bus = open_bus(spec, receive_ids=receive_ids)
     except Exception:
         if sink is not None:
             sink.close()
         raise
     bus_name = spec or "default bus"
+    daemon = None
     try:
         rt = setup_realtime(cfg["realtime.sched_fifo"], cfg["realtime.priority"], cfg["realtime.cpu"],
                             cfg["realtime.gc_freeze"], log)
-        daemon = ControllerDaemon(cfg, bus, codec, sink, notifier, bus_name=bus_name)
+        daemon = ControllerDaemon(cfg, bus, codec, sink, notifier, bus_name=bus_name,
+                                  reopen_bus=lambda: open_bus(spec, receive_ids=receive_ids))
         if sink is not None:
             sink.add_metadata("mrd.realtime", rt)
         log.info("running %s on %s, logging to %s", cfg["controller.law"], bus_name,
@@ -600,7 +603,7 @@ def _main(argv: list[str]) -> int:
     finally:
         gc.enable()
         try:
-            bus.shutdown()
+            (daemon.bus if daemon is not None else bus).shutdown()   # the daemon may have reopened it
         except Exception:  # noqa: BLE001
             pass
         if sink is not None:
