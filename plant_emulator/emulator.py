@@ -351,8 +351,8 @@ def _main(argv: list[str]) -> int:
         except LogError as e:
             raise cli.InputError(str(e)) from None
     spec = cfg["bus.spec"] or None
-    try:
-        bus = open_bus(spec)
+    try:   # receive filters only with receive_filter=true in the spec
+        bus = open_bus(spec, receive_ids=(codec.CURRENT_COMMAND_ID, codec.CONTROLLER_STATUS_ID))
     except Exception:
         if sink is not None:
             sink.close()
