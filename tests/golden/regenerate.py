@@ -1,0 +1,101 @@
+"""Regenerate the golden controller log `tests/golden/bump_lockstep.mcap` (and make fresh runs for tests).
+
+    .venv/bin/python tests/golden/regenerate.py            # rewrites tests/golden/bump_lockstep.mcap
+    .venv/bin/python tests/golden/regenerate.py --check    # makes a fresh run and replays the golden file
+
+The golden file is a 0.25 s lockstep run of the built-in `bump` scenario: the plant emulator and the
+controller daemon (default configuration) in one process over python-can's `virtual` bus, so nothing
+leaves the process and the run is deterministic (the commands equal `mrd-sim`'s). Only the controller
+file is kept. Regenerate it when a change to the controller core is *meant* to change its outputs, and
+say so in the commit; `tests/test_replay.py::test_golden_log_replays_bit_for_bit` guards the rest.
+
+`lockstep_run()` is also what the tests and `bench/bench_replay.py` use to make fresh logs.
+"""
+from __future__ import annotations
+
+import argparse
+import itertools
+import shutil
+import sys
+import tempfile
+import threading
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+GOLDEN = Path(__file__).resolve().parent / "bump_lockstep.mcap"
+GOLDEN_DURATION_S = 0.25
+_channels = itertools.count()
+
+
+def lockstep_run(folder: str | Path, duration_s: float = GOLDEN_DURATION_S, scenario: str = "bump",
+                 controller_overrides: list[str] = (), plant_log: bool = True,
+                 metadata: dict | None = None) -> tuple[Path, Path | None, list[float]]:
+    """Run plant emulator + controller daemon in lockstep over a private `virtual` bus.
+
+    Returns (controller.mcap, plant.mcap or None, the command applied over each period).
+    """
+    import can
+
+    from mrd.mcaplog import McapLog
+    from mrd.wire.codec import Codec
+    from plant_emulator.emulator import SCHEMA as PS
+    from plant_emulator.emulator import PlantEmulator
+    from plant_emulator.scenarios import load_scenario
+    from service.config import SCHEMA as CS
+    from service.daemon import ControllerDaemon
+
+    folder = Path(folder)
+    ccfg = CS.load(None, list(controller_overrides), {})
+    pcfg = PS.load(None, ["run.mode=lockstep", f"scenario.duration_s={duration_s}"], {})
+    channel = f"mrd-replay-{next(_channels)}-{id(folder)}"
+    bc = can.Bus(interface="virtual", channel=channel)
+    bp = can.Bus(interface="virtual", channel=channel)
+    codec = Codec()
+    clog = McapLog(folder, "controller", config=ccfg.as_dict(), attach_files=[codec.dbc_path],
+                   on_full="block", metadata={"process": "mrd-controller", **(metadata or {})})
+    plog = None
+    if plant_log:
+        plog = McapLog(folder, "plant", config=pcfg.as_dict(), attach_files=[codec.dbc_path], scenario=scenario,
+                       on_full="block", metadata={"process": "mrd-plant", "mode": "lockstep"})
+    try:
+        d = ControllerDaemon(ccfg, bc, codec, clog)
+        stop = [False]
+        th = threading.Thread(target=lambda: d.run(lambda: stop[0]), daemon=True)
+        th.start()
+        emu = PlantEmulator(pcfg, load_scenario(scenario), bp, Codec(), plog)
+        emu.wait_for_controller(2, lambda: False)
+        emu.run(lambda: False)
+        stop[0] = True
+        th.join(10)
+    finally:
+        clog.close()
+        if plog is not None:
+            plog.close()
+        bc.shutdown()
+        bp.shutdown()
+    return clog.path, (plog.path if plog is not None else None), emu.commands_seq
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--check", action="store_true", help="do not rewrite; replay the golden file and exit with "
+                    "mrd-replay's code")
+    ap.add_argument("--out", type=Path, default=GOLDEN, help=f"where to write (default {GOLDEN})")
+    args = ap.parse_args(argv)
+    from service.replay import _main as replay_main
+
+    if args.check:
+        return replay_main([str(GOLDEN)])
+    with tempfile.TemporaryDirectory() as tmp:
+        ctrl, _, cmds = lockstep_run(tmp, GOLDEN_DURATION_S, plant_log=False,
+                                     metadata={"golden": "tests/golden/regenerate.py"})
+        shutil.copyfile(ctrl, args.out)
+    print(f"wrote {args.out} ({args.out.stat().st_size} bytes, {len(cmds)} periods)")
+    return replay_main([str(args.out)])
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,251 @@
+"""mrd-replay (service/replay.py): the controller's regression test, in the manner of openpilot's process replay.
+
+What these tests guard:
+- a lockstep run of the real daemon replays bit for bit from its own log (core, configuration rebuilt
+  from the `config.json` attachment, step records built like the daemon's), and so does the checked-in
+  golden log `tests/golden/bump_lockstep.mcap`;
+- a one-step change in a logged output is found at that step (exit 1) with its context;
+- unusable input (not MCAP, truncated, no config, a plant log, lost messages) is a one-line message and
+  exit 2, a truncated file still has its readable part replayed;
+- what-if runs (`--set`) write a new, self-describing MCAP; `--to-bus` plays the plant's frames in order
+  with their timing (on python-can's in-process `virtual` bus: no kernel CAN, no network);
+- every message of a fresh controller.mcap and plant.mcap validates against the JSON Schema stored in
+  the file.
+Fresh runs come from `tests/golden/regenerate.py::lockstep_run`; that script also regenerates the golden.
+"""
+from __future__ import annotations
+
+import importlib.util
+import io
+import json
+import math
+import time
+from pathlib import Path
+
+import can
+import pytest
+
+from mrd import cli
+from mrd.mcaplog import McapLog, read_log
+from service import replay as rp
+
+GOLDEN_DIR = Path(__file__).resolve().parent / "golden"
+_spec = importlib.util.spec_from_file_location("golden_regenerate", GOLDEN_DIR / "regenerate.py")
+regen = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(regen)
+
+RUN_S = 0.3
+
+
+def run_cli(argv: list[str]) -> tuple[int, str, str]:
+    """mrd-replay in-process: (exit code, stdout, stderr)."""
+    import contextlib
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        rc = cli.call_cli(rp._main, rp.PROG, argv, stderr=err)
+    return rc, out.getvalue(), err.getvalue()
+
+
+@pytest.fixture(scope="module")
+def fresh_run(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("run")
+    ctrl, plant, commands = regen.lockstep_run(folder, RUN_S)
+    return ctrl, plant, commands
+
+
+def rewrite(src: Path, dst: Path, edit=lambda topic, data: data, drop_attachments=()) -> Path:
+    """Copy `src` to `dst` through McapLog, passing each message through `edit` (None drops it)."""
+    r = read_log(src)
+    atts = [(a.name, a.data, a.media_type) for a in r.attachments if a.name not in drop_attachments]
+    log = McapLog(dst.parent, dst.name, on_full="block", attachments=atts, metadata=r.metadata.get("mrd.run", {}))
+    for m in r.messages:
+        if m.topic == "/events" and m.data.get("kind") == "log_close":
+            continue
+        d = edit(m.topic, json.loads(json.dumps(m.data)))
+        if d is not None:
+            log.write(m.topic, d, m.log_time_ns)
+    log.close()
+    return dst
+
+
+# ------------------------------------------------------------------------------ matching logs
+def test_golden_log_replays_bit_for_bit():
+    """Guards: the controller core's outputs on the golden bump run (0.25 s lockstep, default configuration).
+
+    When a change to the core is meant to change its outputs, regenerate the golden file with
+    `.venv/bin/python tests/golden/regenerate.py` and say so in the commit.
+    """
+    golden = GOLDEN_DIR / "bump_lockstep.mcap"
+    assert golden.stat().st_size < 200_000
+    rc, out, err = run_cli([str(golden)])
+    assert rc == 0, err
+    assert "all 251 steps match (exact" in out
+    res = rp.replay(golden)
+    assert res.steps == 251 and res.matched and not res.truncated and res.gap is None
+
+
+def test_fresh_lockstep_run_replays_bit_for_bit(fresh_run):
+    ctrl, _, commands = fresh_run
+    res = rp.replay(ctrl)
+    assert res.matched and res.steps == len(commands) == round(RUN_S * 1000) + 1
+    logged = [m.data["current_cmd_a"] for m in read_log(ctrl, ["/controller/step"]).messages]
+    assert logged == commands          # what the plant applied is what the log says
+    rc, out, _ = run_cli([str(ctrl), "--summary-json", str(ctrl.with_suffix(".json"))])
+    assert rc == 0 and "steps/s" in out and "x real time" in out
+    assert json.loads(ctrl.with_suffix(".json").read_text())["matched"] is True
+
+
+# ------------------------------------------------------------------------------ divergence
+def test_one_altered_command_is_the_first_divergence(fresh_run, tmp_path):
+    ctrl, _, _ = fresh_run
+    k = 120
+
+    def alter(topic, d):
+        if topic == "/controller/step" and d["step"] == k:
+            d["current_cmd_a"] = math.nextafter(d["current_cmd_a"], -math.inf)   # one ulp: exact mode sees it
+        return d
+
+    bad = rewrite(ctrl, tmp_path / "altered.mcap", alter)
+    rc, _, err = run_cli([str(bad), "--context", "2"])
+    assert rc == 1, err
+    assert f"first divergence at step {k} " in err and "current_cmd_a: logged" in err
+    assert "MISMATCH: 1 of 301 steps differ (steps per field: current_cmd_a 1)" in err
+    assert f"{k - 2:>7}" in err and f"{k - 1:>7}" in err            # the steps before, with their values
+    res = rp.replay(bad)
+    d = res.first
+    assert (d.step, [x.path for x in d.diffs]) == (k, ["current_cmd_a"])
+    assert d.diffs[0].logged == math.nextafter(d.diffs[0].replayed, -math.inf)
+    assert [b[0] for b in d.before] == [k - 3, k - 2, k - 1]
+    assert run_cli([str(bad), "--tolerance", "1e-9"])[0] == 0   # within tolerance
+
+
+def test_comparator_rules():
+    c = rp.Comparator()
+    base = {"s1": 0.5, "theta_hat": [1.0, 0.0, None], "frozen_damper": True, "faults": 0, "mode": "adaptive",
+            "timing": {"t_rx_ns": 1}}
+    same = {"s1": 0.5, "theta_hat": [1.0, 0.0, math.nan], "frozen_damper": True, "faults": 0, "mode": "adaptive"}
+    assert c.diff(base, same) == []                                   # timing ignored, NaN logged as null
+    assert [d.path for d in c.diff(base, {**same, "theta_hat": [1.0, -0.0, math.nan]})] == ["theta_hat[1]"]
+    assert [d.path for d in c.diff(base, {**same, "frozen_damper": 1})] == ["frozen_damper"]
+    assert [d.path for d in c.diff(base, {**same, "extra": 1})] == ["extra"]
+    assert [d.path for d in c.diff(base, {**same, "theta_hat": [1.0, 0.0, 2.0]})] == ["theta_hat[2]"]
+    loose = rp.Comparator(atol=1e-6)
+    assert loose.diff(base, {**same, "s1": 0.5 + 1e-7}) == [] and c.diff(base, {**same, "s1": 0.5 + 1e-7})
+
+
+# ------------------------------------------------------------------------------ unusable input
+def test_not_an_mcap_file_is_one_line_exit_2(tmp_path):
+    txt = tmp_path / "notes.mcap"
+    txt.write_text("this is not a log\n")
+    rc, _, err = run_cli([str(txt)])
+    assert rc == 2 and "is not an MCAP file" in err and len(err.strip().splitlines()) == 1
+    empty = tmp_path / "empty.mcap"
+    empty.write_bytes(b"")
+    rc, _, err = run_cli([str(empty)])
+    assert rc == 2 and "too short for the magic" in err
+    rc, _, err = run_cli([str(tmp_path / "missing.mcap")])
+    assert rc == 2 and "does not exist" in err
+
+
+def test_truncated_file_replays_its_readable_part(fresh_run, tmp_path):
+    ctrl, _, commands = fresh_run
+    data = ctrl.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: int(len(data) * 0.6)])
+    rc, out, err = run_cli([str(cut)])
+    assert rc == 2
+    assert "is truncated" in err and "replayed and compared only its" in err and "is incomplete" in err
+    res = rp.replay(cut)
+    assert res.truncated and res.matched and 0 < res.steps < len(commands)
+    assert f"the {res.steps} readable steps match" in out
+    assert run_cli([str(cut), "--allow-truncated"])[0] == 0
+
+
+def test_missing_config_plant_log_and_lost_messages_are_explained(fresh_run, tmp_path):
+    ctrl, plant, _ = fresh_run
+    nocfg = rewrite(ctrl, tmp_path / "nocfg.mcap", drop_attachments=("config.json",))
+    rc, _, err = run_cli([str(nocfg)])
+    assert rc == 2 and "has no config.json attachment" in err
+    rc, _, err = run_cli([str(plant)])
+    assert rc == 2 and "is a plant log" in err and "--to-bus" in err
+    lost = rewrite(ctrl, tmp_path / "lost.mcap",
+                   lambda t, d: None if t == "/controller/step" and d["step"] == 50 else d)
+    rc, out, err = run_cli([str(lost)])
+    assert rc == 2 and "comparison stopped after 50 steps" in err and "missing from the log" in err
+
+
+# ------------------------------------------------------------------------------ what-if
+def test_whatif_writes_a_self_describing_mcap(fresh_run, tmp_path):
+    ctrl, _, _ = fresh_run
+    out_file = tmp_path / "lower.whatif.mcap"
+    rc, out, err = run_cli([str(ctrl), "--set", "limits.i_max_a=1.5", "--out", str(out_file)])
+    assert rc == 0, err
+    assert "command vs logged: RMS difference" in out and f"wrote {out_file}" in out
+    r = read_log(out_file)
+    cfg = json.loads(next(a.data for a in r.attachments if a.name == "config.json"))
+    assert cfg["limits"]["i_max_a"] == 1.5
+    assert {a.name for a in r.attachments} >= {"config.json", "mr_damper.dbc"}
+    assert r.metadata["mrd.run"]["whatif_overrides"] == "limits.i_max_a=1.5"
+    w = r.metadata["mrd.whatif"]
+    assert 0 < float(w["current_cmd_max_abs_diff_a"]) <= 0.5 and int(w["steps"]) == 301
+    steps = [m.data for m in r.messages if m.topic == "/controller/step"]
+    assert len(steps) == 301 and max(s["current_cmd_a"] for s in steps) <= 1.5
+    # the what-if file is itself a replayable log of the modified controller
+    assert run_cli([str(out_file)])[0] == 0
+    # default output name next to the input; a bad key is a one-line error
+    assert run_cli([str(ctrl), "--set", "limits.i_max_a=1.8", "-q"])[0] == 0
+    assert ctrl.with_name("controller.whatif.mcap").exists()
+    rc, _, err = run_cli([str(ctrl), "--set", "limits.i_maxx_a=1"])
+    assert rc == 2 and "unknown key" in err
+
+
+# ------------------------------------------------------------------------------ to the bus
+def test_to_bus_plays_the_plant_frames_in_order_with_their_timing(fresh_run):
+    _, plant, _ = fresh_run
+    logged = [m.data for m in read_log(plant, ["/can/tx"]).messages]
+    span = logged[-1]["timestamp_s"] - logged[0]["timestamp_s"]
+    speed = 4.0
+    channel = f"replay-test-{time.monotonic_ns()}"
+    rx = can.Bus(interface="virtual", channel=channel)
+    try:
+        t0 = time.perf_counter()
+        rc, out, err = run_cli([str(plant), "--to-bus", f"virtual:{channel}", "--speed", str(speed)])
+        elapsed = time.perf_counter() - t0
+        got = []
+        while (m := rx.recv(0)) is not None:
+            got.append(m)
+    finally:
+        rx.shutdown()
+    assert rc == 0, err
+    assert f"played {len(logged)} /can/tx frames" in out
+    assert [(m.arbitration_id, bytes(m.data).hex()) for m in got] == [(d["arbitration_id"], d["data"]) for d in logged]
+    rx_span = got[-1].timestamp - got[0].timestamp
+    assert 0.7 * span / speed <= rx_span <= 1.5 * span / speed + 0.2, (span, rx_span)
+    assert elapsed < 2 * span / speed + 2.0
+    # the same frames as the controller received them, from its own log
+    rc, out, _ = run_cli([str(fresh_run[0]), "--to-bus", f"virtual:{channel}-2", "--speed", "100", "-q"])
+    assert rc == 0 and out == ""
+
+
+# ------------------------------------------------------------------------------ schemas
+def test_every_message_validates_against_its_stored_schema(fresh_run):
+    jsonschema = pytest.importorskip("jsonschema")
+    from mcap.reader import make_reader
+
+    ctrl, plant, _ = fresh_run
+    for path in (ctrl, plant):
+        validators, counts = {}, {}
+        with open(path, "rb") as f:
+            for schema, channel, message in make_reader(f).iter_messages():
+                assert schema.encoding == "jsonschema" and channel.message_encoding == "json"
+                v = validators.get(schema.id)
+                if v is None:
+                    s = json.loads(schema.data)
+                    jsonschema.Draft202012Validator.check_schema(s)
+                    v = validators[schema.id] = jsonschema.Draft202012Validator(s)
+                v.validate(json.loads(message.data))
+                counts[channel.topic] = counts.get(channel.topic, 0) + 1
+        expected = {"/controller/sample", "/controller/step", "/can/rx", "/can/tx"} if path == ctrl else \
+            {"/plant/truth", "/can/rx", "/can/tx"}
+        assert expected <= set(counts), counts
