@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Run the tests marked `vcan` against a real SocketCAN vcan0 (docs/vcan.md).
 #
-#   tests/vm/run_vcan_suite.sh [PYTEST_ARGS...]     (default args: tests/)
+#   tests/vm/run_vcan_suite.sh [PYTEST_ARGS...]     (default args: the vcan test files, tests/test_vcan*.py)
 #
 # Where: on this host when its kernel has SocketCAN (vcan0 usable, or creatable as root); otherwise in
 # ONE virtme-ng VM booting a Debian kernel that ships vcan.ko over the host's own filesystem
@@ -32,9 +32,10 @@ missing() { say "cannot run the vcan suite: $*"; exit "$EXIT_MISSING"; }
 run_pytest() {  # [pytest args...]; runs in $REPO, prints timing, returns pytest's code
     local t0 t1 rc
     cd "$REPO" || return 2
-    [ $# -gt 0 ] || set -- tests/
+    # only the vcan files: collecting all of tests/ costs ~50 s of imports under TCG
+    [ $# -gt 0 ] || set -- tests/test_vcan*.py
     t0=$(date +%s.%N)
-    PYTHONDONTWRITEBYTECODE=1 "$PY" -m pytest -m vcan -p no:cacheprovider -q "$@"
+    PYTHONDONTWRITEBYTECODE=1 "$PY" -m pytest -m vcan -p no:cacheprovider -q -rs --durations=0 --durations-min=1.0 "$@"
     rc=$?
     t1=$(date +%s.%N)
     say "vcan suite took $(awk "BEGIN{printf \"%.1f\", $t1-$t0}") s (pytest exit $rc)"
