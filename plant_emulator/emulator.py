@@ -163,6 +163,7 @@ class PlantEmulator:
 
         end = self.clock() + int(timeout_s * 1e9)
         while self.clock() < end and not should_stop():
+            self.notifier.watchdog_if_due(self.clock())   # the wait may be longer than WatchdogSec
             msg = recv_foreign(self.bus, self.own, 0.05)
             if msg is not None and type(self.decoder.feed(msg.arbitration_id, msg.data, msg.is_extended_id,
                                                           msg.dlc)) is StatusFrame:
@@ -179,6 +180,8 @@ class PlantEmulator:
         plant, codec, faults = self.plant, self.codec, self.faults
         next_ns = clock()
         start = next_ns
+        # truth is stamped on the nominal sample instants, anchored to wall time like every other record
+        start_wall = time.time_ns()
         self.cpu0 = time.process_time()
         for k in range(self.n_samples):
             if should_stop():
@@ -186,6 +189,15 @@ class PlantEmulator:
             t_s = k * self.period_s
             # phase 1: sample k out (with faults)
             m = faults.measurement(t_s, plant.measure())
+            if self.log is not None:        # ground truth at the sample instant t_k
+                tr = plant.truth()
+                self.log.write("/plant/truth", {
+                    "t_s": tr.t_s, "x": list(tr.x), "z_r_m": tr.z_r_m, "dz_r_mps": tr.dz_r_mps, "z_def_m": tr.z_def_m,
+                    "v_def_mps": tr.v_def_mps, "f_mr_n": tr.f_mr_n, "tyre_load_n": tr.tyre_load_n,
+                    "ddz_s_mps2": tr.ddz_s_mps2, "current_applied_a": tr.current_applied_a,
+                    "current_cmd_a": tr.current_cmd_a, "sample": k, "faults": faults.active_kinds(t_s)},
+                    start_wall + k * self.period_ns)
+
             c = faults.counter(k, t_s)
             self.counter_k = c
             frames = codec.encode_sample(self.wire.clip(c, m))
@@ -258,14 +270,6 @@ class PlantEmulator:
                     self.applied_fallback += 1
             self.commands_seq.append(i_apply)
             plant.advance(self.period_s, i_apply)
-            if self.log is not None:
-                tr = plant.truth()
-                self.log.write("/plant/truth", {
-                    "t_s": tr.t_s, "x": list(tr.x), "z_r_m": tr.z_r_m, "dz_r_mps": tr.dz_r_mps, "z_def_m": tr.z_def_m,
-                    "v_def_mps": tr.v_def_mps, "f_mr_n": tr.f_mr_n, "tyre_load_n": tr.tyre_load_n,
-                    "ddz_s_mps2": tr.ddz_s_mps2, "current_applied_a": tr.current_applied_a,
-                    "current_cmd_a": tr.current_cmd_a, "sample": k, "faults": faults.active_kinds(t_s)},
-                    int(start + (k + 1) * self.period_ns))
             if progress is not None and k % 500 == 0:
                 progress(k, self.n_samples)
             self.notifier.watchdog_if_due(now)
