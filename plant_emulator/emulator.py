@@ -42,7 +42,7 @@ SCHEMA = Schema([
     Param("run.mode", str, "realtime", "", "realtime (1 kHz absolute deadlines) or lockstep (wait for each answer)",
           choices=("realtime", "lockstep")),
     Param("run.period_ms", float, 1.0, "ms", "sample period", min=0.1, max=100.0),
-    Param("run.lockstep_timeout_ms", float, 200.0, "ms", "lockstep: longest wait for the answering command",
+    Param("run.lockstep_timeout_ms", float, 2000.0, "ms", "lockstep: longest wait for the answering command",
           min=1.0, max=60000.0),
     Param("run.wait_for_controller_s", float, 10.0, "s", "wait this long for a ControllerStatus frame before the "
           "first sample (0: start at once)", min=0.0, max=3600.0),

@@ -1,0 +1,84 @@
+"""mrd-rig end to end (issue 6): real processes over udp_multicast in a private namespace that the rig
+makes itself; its figures agree with mrd-sim for the same scenario."""
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from mrd.sim import run as sim_run
+from mrd.wire.codec import Codec
+from mrd.wire.quantize import SensorWire
+from plant_emulator.scenarios import load_scenario
+from service.core import CoreConfig
+
+from _pair import require_netns
+
+REPO = Path(__file__).resolve().parents[1]
+KEYS = ("peak_body_displacement_m", "rms_body_acceleration_mps2", "max_tyre_load_ratio", "max_travel_ratio")
+
+
+def rig(tmp_path, *args, env=None, timeout=300):
+    return subprocess.run([sys.executable, "-m", "mrd.rig", "--logs", str(tmp_path), "--run-id", "r", "--json", *args],
+                          capture_output=True, text=True, cwd=REPO, timeout=timeout, env=env)
+
+
+def sim_metrics(controller, duration, wire=True):
+    return sim_run(load_scenario("bump", duration), CoreConfig(controller=controller),
+                   wire=SensorWire(Codec()) if wire else None).metrics
+
+
+@pytest.mark.netns
+def test_rig_lockstep_equals_mrd_sim(tmp_path):
+    require_netns()
+    p = rig(tmp_path, "--scenario", "bump", "--duration", "1.0", "--controllers", "adaptive,passive",
+            "--mode", "lockstep")
+    assert p.returncode == 0, p.stderr[-3000:]
+    out = json.loads(p.stdout.strip().splitlines()[-1])
+    for c in ("adaptive", "passive"):
+        sim = sim_metrics(c, 1.0)
+        for k in KEYS:
+            # lockstep over the bus is the same computation as mrd-sim --quantize: equal to rounding
+            assert out[c][k] == pytest.approx(sim[k], rel=1e-9, abs=1e-12), (c, k)
+        assert out[c]["damper_estimate"] == pytest.approx(sim["damper_estimate"], rel=1e-9)
+        assert out[c]["plant_exit"] == 0 and out[c]["controller_exit"] == 0
+    assert out["adaptive"]["peak_body_displacement_m"] < out["passive"]["peak_body_displacement_m"]
+    run = tmp_path / "r"
+    html = (run / "report.html").read_text()
+    for png in run.glob("*.png"):
+        assert png.name in html
+    assert (run / "fig5_body_displacement.png").exists()
+    for c in ("adaptive", "passive"):
+        assert (run / c / "controller.mcap").stat().st_size > 0 and (run / c / "plant.mcap").stat().st_size > 0
+
+
+@pytest.mark.netns
+def test_rig_realtime_agrees_with_mrd_sim_within_tolerance(tmp_path):
+    """Stated tolerance for a realtime run: peak |z_s| within 2 mm of mrd-sim (a late command is held one
+    period longer by the plant, as a coil driver would; most of the bump is saturated anyway)."""
+    require_netns()
+    p = rig(tmp_path, "--scenario", "bump", "--duration", "1.0", "--controllers", "adaptive")
+    assert p.returncode == 0, p.stderr[-3000:]
+    out = json.loads(p.stdout.strip().splitlines()[-1])["adaptive"]
+    sim = sim_metrics("adaptive", 1.0, wire=False)
+    assert out["peak_body_displacement_m"] == pytest.approx(sim["peak_body_displacement_m"], abs=0.002)
+    assert out["max_tyre_load_ratio"] < 1.0 and out["max_travel_ratio"] < 1.0
+    assert out["latency_us"]["p50_us"] is not None
+
+
+def test_rig_says_what_to_do_without_any_transport(tmp_path):
+    # no vcan0 on this kernel, and with no unshare/ip on PATH no namespace can be made either
+    env = dict(os.environ, PATH=str(tmp_path / "empty"))
+    p = rig(tmp_path, "--duration", "0.1", env=env, timeout=60)
+    assert p.returncode == 3
+    assert "no CAN transport" in p.stderr and "vcan0" in p.stderr and "namespace" in p.stderr
+    assert "Traceback" not in p.stderr
+
+
+@pytest.mark.parametrize("args, expect", [(("--controllers", "pid"), "--controllers"),
+                                          (("--scenario", "bumpy"), "did you mean 'bump'")])
+def test_rig_bad_options(tmp_path, args, expect):
+    p = rig(tmp_path, *args, timeout=60)
+    assert p.returncode == 2 and expect in p.stderr and "Traceback" not in p.stderr
