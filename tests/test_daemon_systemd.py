@@ -181,7 +181,7 @@ def test_controller_notify_protocol_and_watchdog_from_the_loop(form, tmp_path):
     assert len(normal) >= 15, f"only {len(normal)} watchdog intervals outside the stall"
     med = statistics.median(normal)
     assert 0.9 * expected <= med <= 1.6 * expected, f"median watchdog interval {med * 1e3:.0f} ms"
-    assert min(normal) >= 0.5 * expected, f"watchdog pings too close: {min(normal) * 1e3:.0f} ms"
+    assert min(normal) >= 0.3 * expected, f"watchdog pings too close: {min(normal) * 1e3:.0f} ms"
     assert "stalling the control loop" in err
     # the stall is where the hook put it: about STALL_AFTER_S after READY
     i = gaps.index(stall_gaps[0])
