@@ -191,7 +191,6 @@ class ControllerDaemon:
         self.rl = RateLimitedLogger(log, 1.0)        # per-sample warnings: at most one a second per kind
         self.n_latency = Histogram()                 # latency since the last STATUS= notification
         self.rotator = LogRotator(log_sink) if log_sink is not None else None
-        self.half_sample = None                       # (t_rx_ns, frame) of a pending first half
         stall_after, self.stall_s = cfg["debug.stall_after_s"], cfg["debug.stall_s"]
         self.stall_at_ns = now + int(stall_after * 1e9) if stall_after > 0 and self.stall_s > 0 else None
 
@@ -222,10 +221,7 @@ class ControllerDaemon:
             self.log.write("/can/rx", msg, time.time_ns())
         r = self.assembler.feed(msg.arbitration_id, msg.data, msg.is_extended_id, msg.dlc)
         if r is None:
-            self.half_sample = (t_rx_ns, msg)         # first frame of a sample, waiting for its partner
-            return
-        self.half_sample = (t_rx_ns, msg) if r.__class__ is not self._sample_type.__class__ and \
-            r.reason == "incomplete_sample" else None
+            return                                    # first frame of a sample, waiting for its partner
         if type(r) is not type(self._sample_type):
             self.counters.rejected += 1
             if r.reason == "unknown_id":
@@ -300,21 +296,15 @@ class ControllerDaemon:
     def check_timeout(self, now: int) -> None:
         """Enter the safe state when no valid sample came for safety.sample_timeout_ms.
 
-        Called before a received frame is used as well as from periodic(): the resync that comes with
-        the safe state must happen before the first frame after the silence, and must not drop the
-        first half of a sample whose second frame is about to arrive (that lost the sample and, in
-        lockstep, stalled the plant for run.lockstep_timeout_ms)."""
+        The assembler is deliberately not resynchronised here: a slow (lockstep) plant keeps its counters
+        continuous, and dropping a pending first half at this moment lost the sample whose second frame
+        was about to arrive. After a real silence the first frames' counters jump; the assembler rejects
+        that one sample (counted as counter_jump) and resynchronises itself to it."""
         S = self.S
         missing_since = self.last_sample_ns if self.last_sample_ns is not None else self.start_ns
         if self.state in (S.INIT, S.RUNNING) and now - missing_since > self.timeout_ns:
             self.set_state(S.SAFE, f"no valid sample for {(now - missing_since) / 1e6:.1f} ms")
             self.counters.safe_entries += 1
-            self.assembler.resync()
-            h = self.half_sample
-            if h is not None and now - h[0] <= self.timeout_ns:
-                # the timeout expired between the two frames of a sample: keep its (recent) first half
-                m = h[1]
-                self.assembler.feed(m.arbitration_id, m.data, m.is_extended_id, m.dlc)
             self.next_safe_ns = now
 
     def check_bus(self, now: int) -> None:

@@ -17,8 +17,10 @@ counter must advance by 1..`max_counter_delta` modulo 16; delta 0 is `REPEATED_C
 nothing updated); a larger delta is `COUNTER_JUMP` (rejected, but the counter is resynchronised to the
 frame, whose CRC proved it authentic, so the following frame is judged against it). Accepted deltas
 above 1 are counted in `stats.lost_frames`. A frame that fails the CRC never touches the counter state.
-Call `resync()` after a silence longer than a few periods (the daemon's timeout): the assembler keeps
-no time.
+The assembler keeps no time. After a silence the first frames' counters jump: that one sample is
+rejected (COUNTER_JUMP) and the counters resynchronise to it; `resync()` forgets the history (and any
+pending half) at once, for callers that know a silence happened (the controller daemon does not use it,
+so that a first half pending at the moment its timeout expires is not lost).
 
 All public values are SI: m, m/s, N, A.
 """
