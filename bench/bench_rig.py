@@ -52,7 +52,7 @@ def main() -> None:
     runs["controller, logging on"] = ("full", args.seconds, [])
     runs["controller, logging off"] = ("nolog", args.floor_seconds, ["--set-controller", "log.enabled=false",
                                                                       "--set-plant", "log.enabled=false"])
-    print(f"realtime, iso-c road, 1 kHz; round trip seen by the plant (us)   p50 / p99 / p99.9 / max   late   ctrl CPU")
+    print("realtime, iso-c road, 1 kHz; round trip seen by the plant (us)   p50 / p99 / p99.9 / max   late   ctrl CPU")
     res = {}
     for label, (rid, secs, extra) in runs.items():
         out = rig(logs, rid, "--scenario", "iso-c", "--duration", str(secs), "--controllers", "adaptive", *extra)

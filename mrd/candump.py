@@ -12,11 +12,11 @@ Frames come in log time order; a truncated log exports up to its cut and says so
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 from typing import Any, Iterable, TextIO
 
+from mrd import cli
 from . import logschemas
 from .mcaplog import LogError, LogReadReport, iter_messages
 
@@ -89,7 +89,7 @@ def _export(msgs: Iterable[Any], f: TextIO, channel: str | None, time_source: st
 
 def main(argv: list[str] | None = None) -> int:
     """CLI entry point; returns the process exit status (0 ok, 2 bad input)."""
-    ap = argparse.ArgumentParser(prog="python -m mrd.candump", description=__doc__.split("\n\n")[0])
+    ap = cli.ArgumentParser(prog="python -m mrd.candump", description=__doc__.split("\n\n")[0])
     ap.add_argument("log", help="MCAP log written by this project (complete or truncated)")
     ap.add_argument("-o", "--output", help="output .log file (default: stdout)")
     ap.add_argument("--topic", action="append", dest="topics",

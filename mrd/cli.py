@@ -113,6 +113,13 @@ def run_cli(
     sys.exit(call_cli(main_fn, prog, argv))
 
 
+class ArgumentParser(argparse.ArgumentParser):
+    """argparse with the project's error form: one line `prog: error: ... (see --help)`, exit 2."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def add_common_options(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """Add the options every daemon and tool shares; returns ``parser``.
 

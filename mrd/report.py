@@ -17,7 +17,6 @@ Contracts:
 """
 from __future__ import annotations
 
-import argparse
 import html
 import json
 import math
@@ -28,6 +27,7 @@ from typing import Callable, Iterable
 
 import numpy as np
 
+from mrd import cli
 from mrd.params import CONTROL_PERIOD_S, G_MPS2, PAPER, QuarterCarParams, with_overrides
 from mrd.sim import Series, metrics
 
@@ -822,7 +822,7 @@ def write_report(run_dir: Path, results: dict[str, dict], runs: dict[str, RunDat
 
 def main(argv: list[str] | None = None) -> int:
     """python -m mrd.report logs/<run-id>: reload a rig run folder, print the table, rewrite report.html."""
-    p = argparse.ArgumentParser(prog="python -m mrd.report", description="Rebuild the rig report of a run folder.")
+    p = cli.ArgumentParser(prog="python -m mrd.report", description="Rebuild the rig report of a run folder.")
     p.add_argument("run_dir", help="logs/<run-id> folder with one subfolder per controller run")
     p.add_argument("--scenario", default=None, help="scenario name for the report (default: the folder name)")
     args = p.parse_args(argv)

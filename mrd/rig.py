@@ -122,7 +122,7 @@ def run_one(controller: str, scenario: str, spec: str, mode: str, out: Path, dur
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog=PROG, description="Run a scenario end to end: plant emulator and controller "
+    p = cli.ArgumentParser(prog=PROG, description="Run a scenario end to end: plant emulator and controller "
                                 "daemon as separate processes on one CAN bus, each controller in turn; table, "
                                 "figures and report.html in logs/<run-id>/.")
     p.add_argument("--scenario", default="bump", help="built-in (case1, bump, iso-c, faults) or TOML file "

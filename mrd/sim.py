@@ -11,12 +11,13 @@ import json
 import math
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
 
-from mrd.params import CONTROL_PERIOD_S, G_MPS2, PAPER, QuarterCarParams, with_overrides
+from mrd import cli
+from mrd.params import CONTROL_PERIOD_S, G_MPS2, QuarterCarParams
 from plant_emulator.scenarios import Scenario, ScenarioError, load_scenario
 from service.core import CONTROLLERS, ControllerCore, CoreConfig
 
@@ -137,7 +138,7 @@ def format_summary(res: SimResult) -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="mrd-sim", description="Offline closed-loop simulation of the MR-damper "
+    p = cli.ArgumentParser(prog="mrd-sim", description="Offline closed-loop simulation of the MR-damper "
                                 "quarter car with the paper's adaptive controller (no bus).")
     p.add_argument("--scenario", default="bump", help="built-in scenario (case1, bump, iso-c, faults) or a TOML "
                    "scenario file (default: bump)")

@@ -304,7 +304,7 @@ class PlantEmulator:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog=PROG, description="Quarter-car plant emulator for the MR-damper rig: emits "
+    p = cli.ArgumentParser(prog=PROG, description="Quarter-car plant emulator for the MR-damper rig: emits "
                                 "DamperSensors/BodySensors every period and applies CurrentCommand.")
     p.add_argument("--scenario", default=None, help="built-in scenario or TOML file (overrides scenario.name)")
     p.add_argument("--mode", default=None, choices=("realtime", "lockstep"), help="overrides run.mode")

@@ -10,7 +10,7 @@ and `inj.counts` says how many of each fault it injected (the controller must co
 from __future__ import annotations
 
 import random
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 from plant_emulator.scenarios import Fault
 

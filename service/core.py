@@ -11,7 +11,7 @@ import math
 from dataclasses import dataclass, field, replace
 from typing import NamedTuple
 
-from service.control_law import (FAULT_NONFINITE_INPUT, AdaptiveConfig, AdaptiveLaw, PassiveLaw, SkyhookLaw)
+from service.control_law import AdaptiveConfig, AdaptiveLaw, PassiveLaw, SkyhookLaw
 from service.estimator import DamperEstimator, EstimatorConfig
 
 CONTROLLERS = ("adaptive", "gradient", "passive", "skyhook")

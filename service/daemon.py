@@ -23,9 +23,7 @@ import gc
 import json
 import logging
 import math
-import os
 import queue
-import sys
 import threading
 import time
 from dataclasses import dataclass
@@ -523,7 +521,7 @@ class ControllerDaemon:
 
 # -------------------------------------------------------------------- CLI
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog=PROG, description="MR-damper controller daemon: reads DamperSensors/"
+    p = cli.ArgumentParser(prog=PROG, description="MR-damper controller daemon: reads DamperSensors/"
                                 "BodySensors over CAN, runs the paper's estimator and adaptive law, writes "
                                 "CurrentCommand. Configuration: --config FILE and --set KEY=VALUE "
                                 "(see --print-config).")

@@ -5,7 +5,6 @@ between runs and machines.
 """
 from __future__ import annotations
 
-import argparse
 import signal
 
 from mrd import cli
@@ -15,7 +14,7 @@ def _main(argv: list[str]) -> int:
     from mrd.wire.bus import OwnFrameFilter, TxStats, open_bus, send_frame
     from mrd.wire.codec import Codec, Sample
 
-    p = argparse.ArgumentParser(prog="mrd-echo", description=__doc__.split("\n\n")[0])
+    p = cli.ArgumentParser(prog="mrd-echo", description=__doc__.split("\n\n")[0])
     p.add_argument("--bus", default=None, help="bus spec, as for mrd-controller")
     args = p.parse_args(argv)
     codec = Codec()

@@ -14,7 +14,7 @@ The smallest eigenvalue of M is the excitation level; adaptation is frozen while
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import NamedTuple
 
 from mrd.params import PAPER

@@ -637,7 +637,7 @@ def play_to_bus(path: str | Path, spec: str | None, speed: float = 1.0, topic: s
 
 # ------------------------------------------------------------------------------------------ CLI
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = cli.ArgumentParser(
         prog=PROG, formatter_class=argparse.RawDescriptionHelpFormatter,
         description="Re-run the controller core on the samples of a controller.mcap with the logged configuration "
                     "and compare every step with the log (wall-clock timing ignored). Exit 0: all steps match; "

@@ -9,9 +9,8 @@ import can
 import pytest
 
 from mrd.netns import DEFAULT_MCAST_GROUP_V4, in_private_netns, netns_argv
-from mrd.wire import bus as busmod
 from mrd.wire.bus import (BusOpenError, BusSpec, BusSpecError, OwnFrameFilter, TxStats, open_bus,
-                          parse_bus_spec, recv_foreign, send_frame)
+                          parse_bus_spec, send_frame)
 from mrd.wire.codec import Codec, Sample
 
 from _netns import run_in_netns  # tests/ is on sys.path (rootdir-relative, no package)

@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from mrd.params import PAPER
-from plant_emulator.plant import DamperBenchPlant, damper_force
+from plant_emulator.plant import DamperBenchPlant
 from service.estimator import DamperEstimator, EstimatorConfig
 
 TRUTH = PAPER.damper.theta()

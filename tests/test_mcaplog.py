@@ -7,12 +7,9 @@ as truncated with its readable part; clear one-line errors; rotation and drops l
 
 from __future__ import annotations
 
-import io
 import json
-import math
 import os
 import signal
-import struct
 import subprocess
 import sys
 import threading
