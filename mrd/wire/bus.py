@@ -208,11 +208,28 @@ def open_bus(spec: str | BusSpec | None = None, receive_ids=None, **kw: Any):
             raise BusOpenError(f"{bs}: python-can's udp_multicast needs msgpack; "
                                f"run: {sys.executable} -m pip install msgpack") from None
     try:
-        return can.Bus(interface=bs.interface, channel=bs.channel, **opts)
+        bus = can.Bus(interface=bs.interface, channel=bs.channel, **opts)
     except BusOpenError:
         raise
     except Exception as e:  # python-can raises OSError, CanError subclasses, ValueError, ...
         raise BusOpenError(_explain(bs, e)) from e
+    if "can_filters" in opts and bs.interface == "socketcan":
+        _drain_unfiltered(bus)
+    return bus
+
+
+def _drain_unfiltered(bus, limit: int = 10_000) -> None:
+    """Discard what a SocketCAN socket queued before its kernel filter was set.
+
+    python-can binds the socket first and installs `can_filters` afterwards, so frames of any ID that
+    arrive in between sit in the receive queue (seen on vcan: 2 foreign frames at start-up). With the
+    filter in place the queue only shrinks; reading it empty at open time loses nothing that matters."""
+    try:
+        for _ in range(limit):
+            if bus._recv_internal(0.0)[0] is None:
+                return
+    except Exception:  # noqa: BLE001 - e.g. opened while the link is down: that ENETDOWN is consumed here
+        pass
 
 
 def _errno_of(e: BaseException) -> int | None:
