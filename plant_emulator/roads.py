@@ -76,62 +76,67 @@ class SineRoad(Road):
 
 
 class IsoRoad(Road):
-    """ISO 8608 random road as a seeded sum of sinusoids, driven at a constant speed.
+    """ISO 8608 random road, seeded, driven at a constant speed.
 
-    G_d(n) = G_d(n0) (n/n0)^-2 over spatial frequencies [n_min, n_max] (cycles/m), split into
-    `n_terms` equal bands; amplitude of band i is sqrt(2 G_d(n_i) dn), phases uniform from `seed`.
-    A sum of hundreds of sines is too slow to evaluate per sub-step in Python, so the profile is
-    tabulated with numpy on a time grid (`table_dt_s`, 0.5 ms: the RK4 stage times of a 1 ms step) in
-    blocks and interpolated linearly between grid points; times on the grid get the exact sum.
+    Displacement PSD G_d(n) = G_d(n0) (n/n0)^-2 on [n_min, n_max] cycles/m. The profile is a sum of
+    harmonics of one long period (`period_samples` x `table_dt_s`, 131 s by default: 1640 m at 45 km/h)
+    with amplitudes sqrt(2 G_d(n_k) dn) and uniform random phases from `seed`: thousands of components,
+    synthesised at once by an inverse FFT onto a time grid of `table_dt_s` (0.5 ms: the RK4 stage times of
+    a 1 ms step), so a lookup costs a list index. Times on the grid get the exact sum; between grid points
+    the profile is interpolated linearly. The road repeats after one period.
     """
 
     name = "iso8608"
-    _BLOCK = 8192
 
     def __init__(self, road_class: str = "C", speed_mps: float = 45.0 * KMH, seed: int = 1,
-                 n_min: float = 0.011, n_max: float = 2.83, n_terms: int = 200,
-                 table_dt_s: float = 5e-4, fade_in_s: float = 0.5):
-        cls = road_class.upper()
+                 n_min: float = 0.011, n_max: float = 2.83, table_dt_s: float = 5e-4,
+                 period_samples: int = 1 << 18, fade_in_s: float = 0.5):
+        cls = str(road_class).upper()
         if cls not in ISO8608_GD_N0:
             raise ValueError(f"ISO 8608 class must be one of {', '.join(ISO8608_GD_N0)}, not {road_class!r}")
+        if not (0 < n_min < n_max) or speed_mps <= 0:
+            raise ValueError("need 0 < n_min < n_max and speed_mps > 0")
         self.road_class, self.speed_mps, self.seed = cls, float(speed_mps), int(seed)
-        self.n_min, self.n_max, self.n_terms = n_min, n_max, n_terms
-        self.table_dt_s, self.fade_in_s = table_dt_s, fade_in_s
-        rng = np.random.default_rng(self.seed)
-        edges = np.linspace(n_min, n_max, n_terms + 1)
-        n = 0.5 * (edges[1:] + edges[:-1])
-        dn = edges[1] - edges[0]
+        self.n_min, self.n_max = float(n_min), float(n_max)
+        self.table_dt_s, self.fade_in_s = float(table_dt_s), float(fade_in_s)
+        N = int(period_samples)
+        self.period_s = N * self.table_dt_s
+        k = np.arange(1, N // 2)
+        f = k / self.period_s                       # temporal frequencies, Hz
+        n = f / self.speed_mps                      # spatial frequencies, cycles/m
+        keep = (n >= self.n_min) & (n <= self.n_max)
+        k, f, n = k[keep], f[keep], n[keep]
+        if k.size == 0:
+            raise ValueError("no harmonic falls in [n_min, n_max]: lengthen period_samples or change the speed")
+        dn = 1.0 / (self.period_s * self.speed_mps)
         gd = ISO8608_GD_N0[cls] * (n / ISO8608_N0) ** -2
+        self._k = k
         self._amp = np.sqrt(2.0 * gd * dn)
-        self._w = 2.0 * np.pi * n * self.speed_mps          # rad/s at the vehicle speed
-        self._phase = rng.uniform(0.0, 2.0 * np.pi, n_terms)
-        self._z0 = float(np.sin(self._phase) @ self._amp)
-        self._blocks: dict[int, tuple[list, list]] = {}
-
-    def _block(self, b: int) -> tuple[list, list]:
-        blk = self._blocks.get(b)
-        if blk is None:
-            n = self._BLOCK + 1
-            t0 = b * self._BLOCK * self.table_dt_s
-            # e^{i(w t + phase)} on the uniform grid by repeated rotation: a complex product per point
-            # instead of a sin and a cos (several times cheaper; rounding drift over a block ~1e-12)
-            rot = np.empty((n, self._w.size), dtype=complex)
-            rot[0] = np.exp(1j * (self._w * t0 + self._phase))
-            rot[1:] = np.exp(1j * self._w * self.table_dt_s)
-            np.cumprod(rot, axis=0, out=rot)
-            t = t0 + np.arange(n) * self.table_dt_s
-            z, dz = self._finish(t, rot.imag @ self._amp, rot.real @ (self._amp * self._w))
-            blk = (z.tolist(), dz.tolist())      # list indexing returns Python floats, cheaply
-            if len(self._blocks) > 64:          # bounded memory on long runs
-                self._blocks.pop(next(iter(self._blocks)))
-            self._blocks[b] = blk
-        return blk
+        self._w = 2.0 * np.pi * f
+        self._phase = np.random.default_rng(self.seed).uniform(0.0, 2.0 * np.pi, k.size)
+        self.n_terms = int(k.size)
+        # irfft: x[m] = (1/N) sum_k X_k e^{i 2 pi k m / N} over the full spectrum = sum_k A_k cos(...)
+        # with X_k = (N/2) A_k e^{i phi}; sin(w t + phi) = cos(w t + phi - pi/2)
+        spec = np.zeros(N // 2 + 1, dtype=complex)
+        spec[k] = 0.5 * N * self._amp * np.exp(1j * (self._phase - 0.5 * np.pi))
+        z = np.fft.irfft(spec, N)
+        spec[k] = 0.5 * N * self._amp * self._w * np.exp(1j * self._phase)
+        dz = np.fft.irfft(spec, N)
+        self._z0 = float(z[0])
+        self._N = N
+        self._z = (z - self._z0).tolist()         # unfaded; list indexing returns Python floats cheaply
+        self._dz = dz.tolist()
 
     def eval_array(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Exact profile (z_r, dz_r) at the times t (vectorised), with a smooth fade-in from 0."""
-        t = np.asarray(t, dtype=float)
-        arg = np.outer(t, self._w) + self._phase
-        return self._finish(t, np.sin(arg) @ self._amp, np.cos(arg) @ (self._amp * self._w))
+        """Exact profile (z_r, dz_r) at the times t by direct summation (slow: for tests and checks)."""
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        z = np.empty_like(t)
+        dz = np.empty_like(t)
+        for i in range(0, t.size, 256):
+            arg = np.outer(t[i:i + 256], self._w) + self._phase
+            z[i:i + 256] = np.sin(arg) @ self._amp
+            dz[i:i + 256] = np.cos(arg) @ (self._amp * self._w)
+        return self._finish(t, z, dz)
 
     def _finish(self, t, z, dz):
         z = z - self._z0                        # start at z_r(0) = 0
@@ -154,15 +159,23 @@ class IsoRoad(Road):
             i, frac = i + 1, 0.0
         elif frac < 1e-9:
             frac = 0.0
-        b, j = divmod(i, self._BLOCK)
-        z, dz = self._block(b)
-        if frac == 0.0:
-            return z[j], dz[j]
-        return z[j] + frac * (z[j + 1] - z[j]), dz[j] + frac * (dz[j + 1] - dz[j])
+        N, zt, dzt = self._N, self._z, self._dz
+        j = i % N
+        z, dz = zt[j], dzt[j]
+        if frac != 0.0:
+            j1 = (j + 1) % N
+            z += frac * (zt[j1] - z)
+            dz += frac * (dzt[j1] - dz)
+        if t_s < self.fade_in_s:               # the same C1 fade-in as _finish, on one point
+            u = t_s / self.fade_in_s
+            f = u * u * (3.0 - 2.0 * u)
+            dz = f * dz + 6.0 * u * (1.0 - u) / self.fade_in_s * z
+            z = f * z
+        return z, dz
 
     def describe(self) -> dict:
-        return {"kind": self.name, "class": self.road_class, "speed_mps": self.speed_mps,
-                "seed": self.seed, "n_min": self.n_min, "n_max": self.n_max, "n_terms": self.n_terms}
+        return {"kind": self.name, "class": self.road_class, "speed_mps": self.speed_mps, "seed": self.seed,
+                "n_min": self.n_min, "n_max": self.n_max, "n_terms": self.n_terms, "period_s": self.period_s}
 
 
 def road_from_dict(d: dict) -> Road:
@@ -173,7 +186,7 @@ def road_from_dict(d: dict) -> Road:
         "flat": (FlatRoad, set()),
         "bump": (BumpRoad, {"height_m", "length_m", "speed_mps", "start_s"}),
         "sine": (SineRoad, {"amplitude_m", "frequency_hz", "phase_rad"}),
-        "iso8608": (IsoRoad, {"road_class", "speed_mps", "seed", "n_min", "n_max", "n_terms"}),
+        "iso8608": (IsoRoad, {"road_class", "speed_mps", "seed", "n_min", "n_max"}),
     }
     if kind == "iso":
         kind = "iso8608"

@@ -146,7 +146,8 @@ class ControllerDaemon:
         self.law_name = cfg["controller.law"]
         self.assembler = codec.sample_assembler(cfg["safety.max_counter_delta"])
         self.own = OwnFrameFilter((codec.CURRENT_COMMAND_ID, codec.CONTROLLER_STATUS_ID))
-        self.stuck = StuckDetector(cfg["safety.stuck_window"], cfg["safety.stuck_motion_mps"])
+        self.stuck = StuckDetector(cfg["safety.stuck_window"], cfg["safety.stuck_motion_mps"],
+                                   period_s=cfg["timing.period_ms"] * 1e-3)
         self.tx = TxStats()
         # `reopen_bus()` opens the bus again; called (at most once a second) when the interface is gone
         self.reopen_bus = reopen_bus

@@ -95,18 +95,18 @@ def test_iso_road_is_seeded_and_has_the_class_variance():
     assert not np.array_equal(za, np.array([c.at(x)[0] for x in t[:200]]))
     # variance of a sum of sinusoids = integral of the PSD over [n_min, n_max]
     expect = ISO8608_GD_N0["C"] * 0.1 ** 2 * (1 / a.n_min - 1 / a.n_max)
-    z, _ = a.eval_array(np.arange(1.0, 4000.0, 0.05))
-    assert np.var(z) == pytest.approx(expect, rel=0.35)
+    z = np.array([a.at(x)[0] for x in np.arange(1.0, a.period_s, 0.005)])   # one period, after the fade-in
+    assert np.var(z) == pytest.approx(expect, rel=0.1)
     assert IsoRoad("E").eval_array(t)[0].std() > 10 * IsoRoad("A").eval_array(t)[0].std()
 
 
 def test_iso_road_interpolation_matches_exact_sum():
     r = IsoRoad("D", seed=2)
-    on_grid = np.arange(0.0, 9.0, r.table_dt_s)            # crosses a table block boundary
+    on_grid = np.arange(0.0, 2.0, r.table_dt_s)             # through the fade-in
     z, dz = r.eval_array(on_grid)
     got = np.array([r.at(x) for x in on_grid])
     assert np.allclose(got[:, 0], z, rtol=0, atol=1e-12) and np.allclose(got[:, 1], dz, rtol=0, atol=1e-10)
-    off_grid = np.array([0.7001, 1.23456, 3.0001, 12.5002])
+    off_grid = np.array([0.7001, 1.23456, 3.0001, 12.5002, r.period_s + 0.2])   # and after one period
     z, dz = r.eval_array(off_grid)
     assert np.allclose([r.at(x)[0] for x in off_grid], z, rtol=0, atol=1e-5)  # linear interpolation, class D
 
