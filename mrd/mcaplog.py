@@ -37,6 +37,8 @@ import collections
 import heapq
 import itertools
 import json
+import logging
+import queue
 import os
 import platform
 import socket
@@ -57,9 +59,11 @@ from mcap.writer import CompressionType, Writer
 
 from . import logschemas
 
+_log = logging.getLogger("mrd.mcaplog")
+
 __all__ = [
     "LogError", "LogStats", "McapLog", "LogReadReport", "LogAttachment", "iter_log", "iter_messages",
-    "read_log", "read_attachments", "read_metadata", "LogMessage", "MCAP_SUFFIX",
+    "read_log", "read_attachments", "read_metadata", "LogMessage", "MCAP_SUFFIX", "LogRotator",
 ]
 
 MCAP_SUFFIX = ".mcap"
@@ -624,6 +628,46 @@ class McapLog:
                 self._fh.close()
             except Exception:
                 pass
+
+
+class LogRotator:
+    """Runs `McapLog.rotate()` on a thread of its own, so that opening the new file stays off the loop.
+
+    rotate() opens the new file on the calling thread (mkdir + open: 0.1-0.25 ms measured here, more
+    on a slow disk), which would delay the sample that arrives meanwhile. `request()` is one
+    SimpleQueue put (about a microsecond). The boundary between the two files is wherever the writer
+    queue sees the rotation item: no message is lost and MCAP sequence numbers continue. `stop()`
+    waits for a pending rotation, so call it before closing the log.
+    """
+
+    def __init__(self, sink) -> None:
+        self.sink = sink
+        self.open_us: list[float] = []           # time rotate() took for each rotation
+        self._q: queue.SimpleQueue = queue.SimpleQueue()
+        self._thread = threading.Thread(target=self._run, name="mrd-log-rotate", daemon=True)
+        self._thread.start()
+
+    def request(self, name: str) -> None:
+        self._q.put(name)
+
+    def stop(self, timeout_s: float = 10.0) -> None:
+        self._q.put(None)
+        self._thread.join(timeout_s)
+
+    def _run(self) -> None:
+        while True:
+            name = self._q.get()
+            if name is None:
+                return
+            t0 = time.perf_counter_ns()
+            try:
+                path = self.sink.rotate(name)
+            except Exception as e:  # noqa: BLE001 - a failed rotation keeps the old file going
+                _log.warning("log rotation failed, still writing %s: %s", self.sink.path, e)
+                continue
+            us = (time.perf_counter_ns() - t0) / 1e3
+            self.open_us.append(us)
+            _log.info("log rotated to %s (new file opened in %.0f us, off the control loop)", path, us)
 
 
 # --------------------------------------------------------------------------------------------------

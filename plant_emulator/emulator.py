@@ -27,6 +27,7 @@ from pathlib import Path
 from mrd import cli
 from mrd.config import Param, Schema
 from mrd.logsetup import setup_logging
+from mrd.mcaplog import LogRotator
 from mrd.sdnotify import Notifier
 from mrd.timing import Histogram, setup_realtime, sleep_until_ns
 from plant_emulator.faults import FaultInjector
@@ -106,6 +107,8 @@ class PlantEmulator:
         self.controller_status = None
         self.commands_seq: list[float] = []     # the command applied over each period (for tests/rig)
         self.applied_fallback = 0
+        self.rotations = 0
+        self.rotator = LogRotator(log_sink) if log_sink is not None else None
 
     # ---------------------------------------------------------------- bus
     def send(self, fid: int, data: bytes) -> None:
@@ -173,7 +176,7 @@ class PlantEmulator:
     # ---------------------------------------------------------------- loop
     counter_k = 0
 
-    def run(self, should_stop, progress=None) -> dict:
+    def run(self, should_stop, progress=None, take_rotate=lambda: False) -> dict:
         from mrd.wire.bus import recv_foreign
 
         clock = self.clock
@@ -270,11 +273,16 @@ class PlantEmulator:
                     self.applied_fallback += 1
             self.commands_seq.append(i_apply)
             plant.advance(self.period_s, i_apply)
+            if take_rotate() and self.rotator is not None:       # SIGHUP: new MCAP file, off the loop
+                self.rotations += 1
+                self.rotator.request(f"{self.log.paths[0].stem}-{self.rotations:03d}")
             if progress is not None and k % 500 == 0:
                 progress(k, self.n_samples)
             self.notifier.watchdog_if_due(now)
             if k % 1000 == 999:
                 gc.collect(0)
+        if self.rotator is not None:
+            self.rotator.stop()                 # a pending rotation ends before the log is closed
         self.wall_s = (clock() - start) / 1e9
         self.cpu_s = time.process_time() - self.cpu0
         # let the last answer and delayed frames arrive
@@ -375,7 +383,7 @@ def _main(argv: list[str]) -> int:
         prog = None
         if args.progress:
             prog = lambda k, n: print(f"\r{PROG}: {scenario.name} {100 * k / n:5.1f} %", end="", file=sys.stderr)  # noqa: E731
-        summary = emu.run(lambda: signals.stop_requested, prog)
+        summary = emu.run(lambda: signals.stop_requested, prog, signals.take_rotate)
         if args.progress:
             print(file=sys.stderr)
         notifier.stopping()

@@ -23,8 +23,6 @@ import gc
 import json
 import logging
 import math
-import queue
-import threading
 import time
 from dataclasses import dataclass
 from datetime import datetime, timezone
@@ -33,6 +31,7 @@ from pathlib import Path
 from mrd import cli
 from mrd.logsetup import RateLimitedLogger, setup_logging
 from mrd.sdnotify import Notifier
+from mrd.mcaplog import LogRotator
 from mrd.timing import Histogram, setup_realtime
 from service.config import SCHEMA, core_config
 from service.control_law import FAULT_NO_AUTHORITY, FAULT_NONFINITE_ESTIMATE, FAULT_NONFINITE_INPUT
@@ -86,46 +85,6 @@ class Counters:
     rotations: int = 0
     bus_reopens: int = 0
     bus_reopen_failures: int = 0
-
-
-class LogRotator:
-    """Runs `McapLog.rotate()` on a thread of its own, so that opening the new file stays off the loop.
-
-    rotate() opens the new file on the calling thread (mkdir + open: 0.1-0.25 ms measured here, more
-    on a slow disk), which would delay the sample that arrives meanwhile. `request()` is one
-    SimpleQueue put (about a microsecond). The boundary between the two files is wherever the writer
-    queue sees the rotation item: no message is lost and MCAP sequence numbers continue. `stop()`
-    waits for a pending rotation, so call it before closing the log.
-    """
-
-    def __init__(self, sink) -> None:
-        self.sink = sink
-        self.open_us: list[float] = []           # time rotate() took for each rotation
-        self._q: queue.SimpleQueue = queue.SimpleQueue()
-        self._thread = threading.Thread(target=self._run, name="mrd-log-rotate", daemon=True)
-        self._thread.start()
-
-    def request(self, name: str) -> None:
-        self._q.put(name)
-
-    def stop(self, timeout_s: float = 10.0) -> None:
-        self._q.put(None)
-        self._thread.join(timeout_s)
-
-    def _run(self) -> None:
-        while True:
-            name = self._q.get()
-            if name is None:
-                return
-            t0 = time.perf_counter_ns()
-            try:
-                path = self.sink.rotate(name)
-            except Exception as e:  # noqa: BLE001 - a failed rotation keeps the old file going
-                log.warning("log rotation failed, still writing %s: %s", self.sink.path, e)
-                continue
-            us = (time.perf_counter_ns() - t0) / 1e3
-            self.open_us.append(us)
-            log.info("log rotated to %s (new file opened in %.0f us, off the control loop)", path, us)
 
 
 class ControllerDaemon:

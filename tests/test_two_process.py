@@ -117,3 +117,39 @@ def test_faults_are_detected_counted_and_ridden_through(tmp_path):
         longest = max(longest, run)
     assert longest <= 21
     assert cs["samples"] > 0.8 * r["plant-summary"]["samples"]
+
+
+@pytest.mark.netns
+def test_plant_sighup_rotates_its_log_without_losing_a_sample(tmp_path):
+    import shlex
+    import subprocess
+    import sys
+
+    from _pair import REPO, SPEC, require_netns
+    from mrd.mcaplog import iter_log, read_log
+    from mrd.netns import netns_argv
+
+    require_netns()
+    py, o = shlex.quote(sys.executable), shlex.quote(str(tmp_path))
+    script = f"""
+{py} -m service --bus {SPEC} --set log.enabled=false --log-level warning &
+C=$!
+{py} -m plant_emulator --bus {SPEC} --scenario bump --duration 2 --log-dir {o} --log-level warning &
+P=$!
+sleep 1.5
+kill -HUP $P
+wait $P
+echo $? > {o}/rc
+kill -TERM $C
+wait $C
+"""
+    subprocess.run(netns_argv(["sh", "-c", script]), cwd=REPO, timeout=120, check=True)
+    assert (tmp_path / "rc").read_text().strip() == "0"
+    files = [tmp_path / "plant.mcap", tmp_path / "plant-001.mcap"]
+    idx = []
+    for f in files:
+        assert read_log(f).report.complete, f
+        idx.append([m["sample"] for _, _, m in iter_log(f, ["/plant/truth"])])
+    assert idx[0] and idx[1], "both files hold samples"
+    allidx = idx[0] + idx[1]
+    assert allidx == list(range(len(allidx))) and len(allidx) == 2001
