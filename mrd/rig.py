@@ -20,10 +20,10 @@ import socket
 import subprocess
 import sys
 import time
-from datetime import datetime, timezone
 from pathlib import Path
 
 from mrd import cli
+from mrd.runs import default_run_id
 from mrd.netns import DEFAULT_MCAST_GROUP_V4, in_private_netns, netns_argv, netns_available
 
 PROG = "mrd-rig"
@@ -169,14 +169,14 @@ def _main(argv: list[str]) -> int:
         spec, how = choose_transport(args.bus)
         if how == "netns":
             # every process of the run must share one namespace: run the rest of the rig inside it
-            run_id = args.run_id or datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+            run_id = args.run_id or default_run_id()
             inner = [sys.executable, "-m", "mrd.rig", *argv, "--run-id", run_id, INSIDE_FLAG] \
                 if args.run_id is None else [sys.executable, "-m", "mrd.rig", *argv, INSIDE_FLAG]
             if not args.quiet and not args.json:
                 print(f"{PROG}: no vcan0 here; using python-can udp_multicast inside a private network namespace",
                       file=sys.stderr)
             return subprocess.call(netns_argv(inner))
-    run_id = args.run_id or datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+    run_id = args.run_id or default_run_id()
     run_dir = Path(args.logs) / run_id
     try:
         run_dir.mkdir(parents=True, exist_ok=True)

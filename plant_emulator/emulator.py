@@ -24,7 +24,7 @@ import sys
 import time
 from pathlib import Path
 
-from mrd import cli
+from mrd import cli, runs
 from mrd.config import Param, Schema
 from mrd.logsetup import setup_logging
 from mrd.mcaplog import LogRotator
@@ -327,10 +327,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _main(argv: list[str]) -> int:
-    from mrd.mcaplog import LogError, McapLog
-    from mrd.wire.bus import open_bus
+    from mrd.mcaplog import LogError
     from mrd.wire.codec import Codec
-    from service.daemon import default_run_id
 
     args = build_parser().parse_args(argv)
     over = list(args.overrides)
@@ -350,25 +348,14 @@ def _main(argv: list[str]) -> int:
     notifier = Notifier.from_env(unset_environment=True)
     signals = cli.ShutdownSignals().install()
     codec = Codec()
-    sink = None
-    if cfg["log.enabled"]:
-        folder = Path(args.log_dir) if args.log_dir else Path(cfg["log.folder"]) / (cfg["log.run_id"] or default_run_id())
-        try:
-            plant = scenario.make_plant()
-            sink = McapLog(folder, "plant", config=cfg.as_dict(), attach_files=[codec.dbc_path], scenario=scenario.name,
-                           run_id=folder.name, metadata={"process": PROG, "mode": cfg["run.mode"]},
-                           attachments=[("scenario.json", json.dumps(scenario.as_dict(), indent=2), "application/json"),
-                                        ("plant_params.json", json.dumps(plant.p.as_dict() if hasattr(plant.p, "as_dict")
-                                                                         else {}, indent=2), "application/json")])
-        except LogError as e:
-            raise cli.InputError(str(e)) from None
+    params = scenario.make_plant().p
+    sink = runs.open_run_log(args.log_dir, cfg, "plant", attach_files=[codec.dbc_path], scenario=scenario.name,
+                             metadata={"process": PROG, "mode": cfg["run.mode"]},
+                             attachments=[("scenario.json", json.dumps(scenario.as_dict(), indent=2), "application/json"),
+                                          ("plant_params.json", json.dumps(params.as_dict(), indent=2),
+                                           "application/json")])
     spec = cfg["bus.spec"] or None
-    try:   # receive filters only with receive_filter=true in the spec
-        bus = open_bus(spec, receive_ids=(codec.CURRENT_COMMAND_ID, codec.CONTROLLER_STATUS_ID))
-    except Exception:
-        if sink is not None:
-            sink.close()
-        raise
+    bus = runs.open_bus_for(spec, (codec.CURRENT_COMMAND_ID, codec.CONTROLLER_STATUS_ID), sink)
     try:
         rt = setup_realtime(cfg["realtime.sched_fifo"], cfg["realtime.priority"], cfg["realtime.cpu"],
                             cfg["realtime.gc_freeze"], log)

@@ -25,10 +25,9 @@ import logging
 import math
 import time
 from dataclasses import dataclass
-from datetime import datetime, timezone
 from pathlib import Path
 
-from mrd import cli
+from mrd import cli, runs
 from mrd.logsetup import RateLimitedLogger, setup_logging
 from mrd.sdnotify import Notifier
 from mrd.mcaplog import LogRotator
@@ -45,10 +44,6 @@ STATUS_NOTIFY_PERIOD_NS = 1_000_000_000
 GC_PERIOD_NS = 1_000_000_000
 BUS_REOPEN_PERIOD_NS = 1_000_000_000
 BUS_GONE_ERRNOS = frozenset((errno.ENXIO, errno.ENODEV))  # interface deleted: the socket never recovers
-
-
-def default_run_id() -> str:
-    return datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ")
 
 
 def step_record(step: int, s, r, mode: str, timing: dict | None = None) -> dict:
@@ -497,8 +492,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _main(argv: list[str]) -> int:
-    from mrd.mcaplog import LogError, McapLog
-    from mrd.wire.bus import open_bus
+    from mrd.mcaplog import LogError
     from mrd.wire.codec import Codec
 
     args = build_parser().parse_args(argv)
@@ -519,29 +513,18 @@ def _main(argv: list[str]) -> int:
     notifier = Notifier.from_env(unset_environment=True)
     signals = cli.ShutdownSignals().install()
     codec = Codec()
-    sink = None
-    if cfg["log.enabled"]:
-        folder = Path(args.log_dir) if args.log_dir else Path(cfg["log.folder"]) / (cfg["log.run_id"] or default_run_id())
-        try:
-            sink = McapLog(folder, "controller", config=cfg.as_dict(), attach_files=[codec.dbc_path],
-                           run_id=folder.name, metadata={"process": PROG, "controller": cfg["controller.law"]})
-        except LogError as e:
-            raise cli.InputError(str(e)) from None
+    sink = runs.open_run_log(args.log_dir, cfg, "controller", attach_files=[codec.dbc_path],
+                             metadata={"process": PROG, "controller": cfg["controller.law"]})
     spec = cfg["bus.spec"] or None
-    receive_ids = (codec.DAMPER_SENSORS_ID, codec.BODY_SENSORS_ID)   # filtered only with receive_filter=true
-    try:
-        bus = open_bus(spec, receive_ids=receive_ids)
-    except Exception:
-        if sink is not None:
-            sink.close()
-        raise
+    receive_ids = (codec.DAMPER_SENSORS_ID, codec.BODY_SENSORS_ID)
+    bus = runs.open_bus_for(spec, receive_ids, sink)
     bus_name = spec or "default bus"
     daemon = None
     try:
         rt = setup_realtime(cfg["realtime.sched_fifo"], cfg["realtime.priority"], cfg["realtime.cpu"],
                             cfg["realtime.gc_freeze"], log)
         daemon = ControllerDaemon(cfg, bus, codec, sink, notifier, bus_name=bus_name,
-                                  reopen_bus=lambda: open_bus(spec, receive_ids=receive_ids))
+                                  reopen_bus=lambda: runs.open_bus_for(spec, receive_ids))
         if sink is not None:
             sink.add_metadata("mrd.realtime", rt)
         log.info("running %s on %s, logging to %s", cfg["controller.law"], bus_name,

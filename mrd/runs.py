@@ -1,0 +1,51 @@
+"""Start-up steps both daemons share: the run folder, the run's MCAP log, the bus.
+
+`logs/<run-id>/` is the run folder convention of every tool (`log.folder`, `log.run_id`, or an explicit
+`--log-dir`). Each helper turns its failure into the project's one-line errors: an unusable log folder is
+an InputError (exit 2), a bus that cannot be opened a BusOpenError (exit 3), and nothing opened before
+the failure is left behind.
+"""
+from __future__ import annotations
+
+from datetime import datetime, timezone
+from pathlib import Path
+
+from mrd import cli
+
+
+def default_run_id() -> str:
+    """UTC time stamp, e.g. 20261213T070714Z: sorts by time, no characters a shell or a file system minds."""
+    return datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+
+
+def run_folder(log_dir: str | None, cfg) -> Path:
+    """`--log-dir` if given, else `<log.folder>/<log.run_id or a time stamp>`."""
+    if log_dir:
+        return Path(log_dir)
+    return Path(cfg["log.folder"]) / (cfg["log.run_id"] or default_run_id())
+
+
+def open_run_log(log_dir: str | None, cfg, name: str, **mcap_kw):
+    """The process's McapLog in its run folder, or None when `log.enabled` is false."""
+    from mrd.mcaplog import LogError, McapLog
+
+    if not cfg["log.enabled"]:
+        return None
+    folder = run_folder(log_dir, cfg)
+    try:
+        return McapLog(folder, name, config=cfg.as_dict(), run_id=folder.name, **mcap_kw)
+    except LogError as e:
+        raise cli.InputError(str(e)) from None
+
+
+def open_bus_for(spec: str | None, receive_ids, sink=None):
+    """open_bus(spec) (kernel receive filters on receive_ids only with receive_filter=true in the spec);
+    on failure the already opened log is closed before the error propagates."""
+    from mrd.wire.bus import open_bus
+
+    try:
+        return open_bus(spec, receive_ids=receive_ids)
+    except Exception:
+        if sink is not None:
+            sink.close()
+        raise
