@@ -114,6 +114,7 @@ BUILTIN: dict[str, dict] = {
             {"kind": "stuck", "start_s": 0.82, "duration_s": 0.08, "signal": "f_d_n"},
             {"kind": "out_of_range", "start_s": 1.9, "duration_s": 0.01, "signal": "v_def_mps", "value": 50.0},
             {"kind": "delay", "start_s": 2.2, "duration_s": 0.1, "frame": "both", "delay_ms": 3.0},
+            {"kind": "flood", "start_s": 2.6, "duration_s": 0.1, "rate_hz": 2000.0, "arbitration_id": 16},
         ],
     },
 }

@@ -103,6 +103,9 @@ def test_faults_are_detected_counted_and_ridden_through(tmp_path):
     assert inj["counter_jumps"] == 1 and rej.get("counter_jump", 0) >= 1
     assert inj["silenced_samples"] > 0 and c["safe_entries"] >= 1 and c["fallback_commands"] > 0
     assert inj["stuck_samples"] > 0 and c["stuck_samples"] > 0
+    # a flood of a foreign ID: every frame seen, counted as unknown and ignored (no kernel filter here)
+    assert inj["flood_frames"] > 0 and rej.get("unknown_id", 0) == inj["flood_frames"]
+    assert inj["delayed_frames"] > 0 and r["plant-summary"]["late_commands"] > 0   # delayed samples, late answers
     # the controller left the safe state and kept controlling after the silence (1.30-1.35 s)
     events = [m for _, _, m in iter_log(tmp_path / "controller.mcap", ["/events"]) if m["kind"] == "state"]
     codes = [e["code"] for e in events]
