@@ -15,6 +15,8 @@ import sys
 import time
 from array import array
 
+import numpy as np
+
 _FINE_US = 2000          # 1 us bins below this
 _COARSE_US = 20000       # 10 us bins below this
 _NBINS = _FINE_US + (_COARSE_US - _FINE_US) // 10 + 1
@@ -70,16 +72,14 @@ class Histogram:
         return float("inf")
 
     def percentile_us(self, q: float) -> float:
-        """Upper edge of the bin holding the q-quantile (0 < q <= 1), capped at the exact max; nan if empty."""
+        """Upper edge of the bin holding the q-quantile (0 < q <= 1), capped at the exact max; nan if empty.
+
+        About 10 us (numpy over the 3800 bins): fine once a second from the loop, not per sample."""
         if self.count == 0:
             return float("nan")
-        target = q * self.count
-        acc = 0
-        for i, v in enumerate(self.bins):
-            acc += v
-            if acc >= target and v:
-                return min(self._bin_upper_us(i), self.max_ns / 1000.0)
-        return self.max_ns / 1000.0
+        cum = np.cumsum(np.frombuffer(self.bins, dtype=np.int64))
+        i = int(np.searchsorted(cum, q * self.count, side="left"))
+        return min(self._bin_upper_us(min(i, _NBINS - 1)), self.max_ns / 1000.0)
 
     def above_us(self, threshold_us: float) -> int:
         """How many recorded values are certainly above threshold_us (bin resolution)."""

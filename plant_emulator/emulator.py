@@ -307,6 +307,8 @@ class PlantEmulator:
                 "deadline_slips": self.deadline_slips,
                 "commands": self.commands, "fallback_commands": self.fallback_commands,
                 "coil_fallback_periods": self.applied_fallback, "rejected_frames": self.rejected,
+                "controller_status": (None if self.decoder.status is None else
+                                      {k: getattr(self.decoder.status, k) for k in self.decoder.status.__slots__}),
                 "faults_injected": self.faults.counts.as_dict(), "tx": {"sent": self.tx.sent, "dropped": self.tx.dropped,
                                                                         "enobufs": self.tx.enobufs}}
 

@@ -125,7 +125,6 @@ class ControllerDaemon:
         self.counters = Counters()
         # timing: whole run and the current status window
         self.h_latency, self.h_compute, self.h_period = Histogram(), Histogram(), Histogram()
-        self.w_latency = Histogram()
         self.step_index = 0
         self.last_counter = 0
         self.last_sample_ns: int | None = None
@@ -143,6 +142,8 @@ class ControllerDaemon:
         self.last_result = None
         self.rl = RateLimitedLogger(log, 1.0)        # per-sample warnings: at most one a second per kind
         self.n_latency = Histogram()                 # latency since the last STATUS= notification
+        self.timing_now = {"samples": 0, "latency_p50_us": None, "latency_p99_us": None, "latency_max_us": None,
+                           "compute_p99_us": None}
         self.rotator = LogRotator(log_sink) if log_sink is not None else None
         stall_after, self.stall_s = cfg["debug.stall_after_s"], cfg["debug.stall_s"]
         self.stall_at_ns = now + int(stall_after * 1e9) if stall_after > 0 and self.stall_s > 0 else None
@@ -215,7 +216,6 @@ class ControllerDaemon:
         self.counters.commands += 1
         lat = t_sent - t_rx_ns
         self.h_latency.add(lat)
-        self.w_latency.add(lat)
         self.n_latency.add(lat)
         self.h_compute.add(t1 - t0)
         if lat > self.period_ns:
@@ -314,6 +314,7 @@ class ControllerDaemon:
             if now - self.next_status_ns > self.status_period_ns:
                 self.next_status_ns = now + self.status_period_ns
         if now >= self.next_notify_ns:
+            self.update_timing_figures()
             self.notifier.status(self.status_line())
             self.n_latency.reset()
             self.next_notify_ns = now + STATUS_NOTIFY_PERIOD_NS
@@ -362,8 +363,10 @@ class ControllerDaemon:
         else:
             theta, Theta, exc = r.theta, r.Theta, r.excitation
         fin = lambda v: v if math.isfinite(v) else 0.0  # noqa: E731
+        tn = self.timing_now
         st = Status(int(self.state), faults, fin(exc), tuple(fin(v) for v in Theta) if Theta else (0.0,) * 4,
-                    tuple(fin(v) for v in theta))
+                    tuple(fin(v) for v in theta), tn["latency_p99_us"] or 0.0, tn["compute_p99_us"] or 0.0,
+                    float(self.counters.overruns))
         fid, data = self.codec.encode_status(st)
         send_frame(self.bus, fid, data, self.tx)
         self.counters.status_frames += 1
@@ -375,15 +378,11 @@ class ControllerDaemon:
             if self.counters.status_frames % 10 == 1:     # full status record at a few Hz
                 self.log.write("/controller/status", {
                     "state": self.S(self.state).name.lower(), "faults": faults,
-                    "timing": {"latency_p50_us": self.w_latency.percentile_us(0.5),
-                               "latency_p99_us": self.w_latency.percentile_us(0.99),
-                               "latency_max_us": self.w_latency.max_ns / 1e3 if self.w_latency.count else None},
+                    "timing": dict(self.timing_now),
                     "counters": self.counter_dict()}, wall)
         self.window_faults = 0
         self.prev_rejected = self.assembler.stats.rejected
         self.prev_tx_dropped = self.tx.dropped
-        if self.w_latency.count >= 1000:
-            self.w_latency.reset()
 
     def counter_dict(self) -> dict:
         c = vars(self.counters).copy()
@@ -395,15 +394,27 @@ class ControllerDaemon:
             c["log_dropped"] = self.log.dropped
         return c
 
+    def update_timing_figures(self) -> None:
+        """Once a second: the latency of the samples since the last update and the run's compute p99,
+        for STATUS=, the ControllerStatus timing slots and the /controller/status record."""
+        n = self.n_latency
+        self.timing_now = {
+            "samples": n.count,
+            "latency_p50_us": n.percentile_us(0.5) if n.count else None,
+            "latency_p99_us": n.percentile_us(0.99) if n.count else None,
+            "latency_max_us": n.max_ns / 1e3 if n.count else None,
+            "compute_p99_us": self.h_compute.percentile_us(0.99) if self.h_compute.count else None,
+        }
+
     def status_line(self) -> str:
         """The STATUS= text: state, counters and the latency of the samples since the previous one."""
-        n, c = self.n_latency, self.counters
-        if n.count:
-            t = (f"last {n.count} latency p50 {n.percentile_us(0.5):.0f} us p99 {n.percentile_us(0.99):.0f} us "
-                 f"max {n.max_ns / 1e3:.0f} us")
+        t, c = self.timing_now, self.counters
+        if t["samples"]:
+            lat = (f"last {t['samples']} latency p50 {t['latency_p50_us']:.0f} us p99 {t['latency_p99_us']:.0f} us "
+                   f"max {t['latency_max_us']:.0f} us")
         else:
-            t = "no samples lately"
-        return (f"{self.S(self.state).name.lower()}: {c.samples} samples, {t}, {c.overruns} overruns, "
+            lat = "no samples lately"
+        return (f"{self.S(self.state).name.lower()}: {c.samples} samples, {lat}, {c.overruns} overruns, "
                 f"{c.rejected} rejected frames, {c.safe_entries} safe-state entries")
 
     def set_state(self, new, why: str) -> None:

@@ -141,14 +141,15 @@ def test_status_rotation_rebuilds_the_whole_status():
     c = Codec()
     dec = c.command_decoder()
     s = Status(c.State.RUNNING, int(c.Fault.LOW_EXCITATION | c.Fault.OVERRUN), 0.25,
-               (-31.035, -5.518, -1.667, -0.7617), (457.04, 810.78, 620.79))
+               (-31.035, -5.518, -1.667, -0.7617), (457.04, 810.78, 620.79), 412.5, 37.25, 3.0)
     frames = [c.encode_status(s) for _ in c.status_slots]
     results = [dec.feed(fid, d) for fid, d in frames]
     assert all(isinstance(r, StatusFrame) for r in results)
     assert sorted(r.slot for r in results) == sorted(c.status_slots)
     f32 = lambda x: struct.unpack("<f", struct.pack("<f", x))[0]  # noqa: E731
     assert dec.status == Status(s.state, s.fault_bits, f32(s.excitation),
-                                tuple(map(f32, s.w_hat)), tuple(map(f32, s.theta_hat)))
+                                tuple(map(f32, s.w_hat)), tuple(map(f32, s.theta_hat)),
+                                f32(s.latency_p99_us), f32(s.compute_p99_us), f32(s.overruns))
 
 
 def test_exported_ids_and_tables():

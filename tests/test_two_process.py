@@ -120,6 +120,9 @@ def test_faults_are_detected_counted_and_ridden_through(tmp_path):
         longest = max(longest, run)
     assert longest <= 21
     assert cs["samples"] > 0.8 * r["plant-summary"]["samples"]
+    # the plant saw the controller's timing in ControllerStatus (updated once a second)
+    st = r["plant-summary"]["controller_status"]
+    assert st["latency_p99_us"] > 0 and st["compute_p99_us"] > 0 and st["overruns"] >= 0
 
 
 @pytest.mark.netns

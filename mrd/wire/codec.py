@@ -77,6 +77,9 @@ STATUS_SLOT_FIELDS: dict[str, tuple[str, int | None]] = {
     "yI": ("theta_hat", 0),
     "c0": ("theta_hat", 1),
     "k0": ("theta_hat", 2),
+    "LatencyP99": ("latency_p99_us", None),
+    "ComputeP99": ("compute_p99_us", None),
+    "Overruns": ("overruns", None),
 }
 
 _NAN = float("nan")
@@ -141,7 +144,7 @@ class Command:
 @dataclass(frozen=True, slots=True)
 class Status:
     """Controller status as a whole. On the wire each ControllerStatus frame carries state, fault
-    bits and one multiplexed slot (excitation or one estimate), so a receiver's view is built up
+    bits and one multiplexed slot (excitation, one estimate or one timing figure), so a receiver's view is built up
     over one rotation; slots never received are NaN.
 
     w_hat = (W1_1, W1_2, W1_3, W2) of the control law; theta_hat = (y_I, c0, k0) of the estimator.
@@ -152,6 +155,9 @@ class Status:
     excitation: float = _NAN
     w_hat: tuple[float, float, float, float] = (_NAN, _NAN, _NAN, _NAN)
     theta_hat: tuple[float, float, float] = (_NAN, _NAN, _NAN)
+    latency_p99_us: float = _NAN
+    compute_p99_us: float = _NAN
+    overruns: float = _NAN
 
 
 @dataclass(frozen=True, slots=True)
@@ -619,7 +625,7 @@ class Codec:
 
     def encode_status(self, status: Status, slot: int | None = None) -> tuple[int, bytes]:
         """One ControllerStatus frame carrying `slot` (a `status_slots` key); None takes the next
-        slot of the rotation 0, 1, ..., 7, 0, ... (send at 10-100 Hz: one full set per rotation)."""
+        slot of the rotation 0, 1, ..., 10, 0, ... (send at 10-100 Hz: one full set per rotation)."""
         lay = self.layouts[CONTROLLER_STATUS]
         if slot is None:
             slot = self._status_slot_order[self._status_slot_next]
@@ -859,7 +865,8 @@ class CommandDecoder(_Receiver):
             t[idx] = value
             new_field = tuple(t)
         kw = {"state": state, "fault_bits": faults, "excitation": prev.excitation,
-              "w_hat": prev.w_hat, "theta_hat": prev.theta_hat, fld: new_field}
+              "w_hat": prev.w_hat, "theta_hat": prev.theta_hat, "latency_p99_us": prev.latency_p99_us,
+              "compute_p99_us": prev.compute_p99_us, "overruns": prev.overruns, fld: new_field}
         self.status = Status(**kw)
         return StatusFrame(c, state, faults, slot, name, value)
 
