@@ -55,6 +55,8 @@ SCHEMA = Schema([
     Param("log.run_id", str, "", "", "run folder name; empty: UTC time stamp"),
     Param("log.enabled", bool, True, "", "write plant.mcap"),
     Param("log.frames", bool, True, "", "log every CAN frame received and sent"),
+    Param("log.rotate_minutes", float, 60.0, "min", "start a new MCAP file this often (bounds the writer's index "
+          "memory on long runs); 0: only on SIGHUP", min=0.0, max=1e6),
     Param("realtime.sched_fifo", bool, False, "", "ask for SCHED_FIFO (warning when not permitted)"),
     Param("realtime.priority", int, 60, "", "SCHED_FIFO priority", min=1, max=99),
     Param("realtime.cpu", int, -1, "", "pin the process to this CPU (-1: no affinity)", min=-1, max=4095),
@@ -108,6 +110,7 @@ class PlantEmulator:
         self.commands_seq: list[float] = []     # the command applied over each period (for tests/rig)
         self.applied_fallback = 0
         self.rotations = 0
+        self.rotate_every = int(cfg["log.rotate_minutes"] * 60 / self.period_s)    # in samples; 0: never
         self.rotator = LogRotator(log_sink) if log_sink is not None else None
 
     # ---------------------------------------------------------------- bus
@@ -273,6 +276,9 @@ class PlantEmulator:
                     self.applied_fallback += 1
             self.commands_seq.append(i_apply)
             plant.advance(self.period_s, i_apply)
+            if self.rotate_every and k and k % self.rotate_every == 0 and self.rotator is not None:
+                self.rotations += 1                                # periodic: bounded memory on long runs
+                self.rotator.request(f"{self.log.paths[0].stem}-{self.rotations:03d}")
             if take_rotate() and self.rotator is not None:       # SIGHUP: new MCAP file, off the loop
                 self.rotations += 1
                 self.rotator.request(f"{self.log.paths[0].stem}-{self.rotations:03d}")

@@ -84,6 +84,8 @@ PARAMS = [
     Param("log.run_id", str, "", "", "run folder name; empty: UTC time stamp"),
     Param("log.enabled", bool, True, "", "write controller.mcap"),
     Param("log.frames", bool, True, "", "log every CAN frame received and sent"),
+    Param("log.rotate_minutes", float, 60.0, "min", "start a new MCAP file this often (bounds the writer's index "
+          "memory on long runs, about 17 MB per hour of file); 0: only on SIGHUP", min=0.0, max=1e6),
     # test hooks: keep at 0 in service
     Param("debug.stall_after_s", float, 0.0, "s", "TEST ONLY: after this long in the loop, stall the loop once "
           "for debug.stall_s (no frames, no WATCHDOG=1) to check a watchdog; 0: never", min=0.0, max=86400.0),

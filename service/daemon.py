@@ -138,6 +138,8 @@ class ControllerDaemon:
         self.next_status_ns = now + self.status_period_ns
         self.next_notify_ns = now + STATUS_NOTIFY_PERIOD_NS
         self.next_gc_ns = now + GC_PERIOD_NS
+        self.rotate_period_ns = int(cfg["log.rotate_minutes"] * 60e9)
+        self.next_rotate_ns = now + self.rotate_period_ns
         self.gc_managed = not gc.isenabled()
         self.last_result = None
         self.rl = RateLimitedLogger(log, 1.0)        # per-sample warnings: at most one a second per kind
@@ -319,6 +321,9 @@ class ControllerDaemon:
             self.n_latency.reset()
             self.next_notify_ns = now + STATUS_NOTIFY_PERIOD_NS
         self.notifier.watchdog_if_due(now)
+        if self.rotate_period_ns and now >= self.next_rotate_ns:       # bounded memory on long runs
+            self.next_rotate_ns = now + self.rotate_period_ns
+            self.rotate_log()
         if self.gc_managed and now >= self.next_gc_ns:
             gc.collect(0)
             self.counters.gc_runs += 1

@@ -159,3 +159,33 @@ wait $C
     assert idx[0] and idx[1], "both files hold samples"
     allidx = idx[0] + idx[1]
     assert allidx == list(range(len(allidx))) and len(allidx) == 2001
+
+
+def test_periodic_rotation_bounds_each_file_and_loses_no_step(tmp_path):
+    """log.rotate_minutes starts new files on its own (the writer's chunk index, kept in memory until a
+    file is closed, stays bounded on long runs); no step is lost across the files."""
+    from mrd.mcaplog import McapLog, iter_log
+
+    ccfg = CTRL_SCHEMA.load(None, ["log.rotate_minutes=0.004"])        # every 0.24 s
+    pcfg = PLANT_SCHEMA.load(None, ["run.mode=realtime", "scenario.duration_s=1.0", "log.enabled=false"])
+    bc, bp = can.Bus(interface="virtual", channel="rot"), can.Bus(interface="virtual", channel="rot")
+    codec = Codec()
+    sink = McapLog(tmp_path, "controller", config=ccfg.as_dict())
+    try:
+        d = ControllerDaemon(ccfg, bc, codec, sink)
+        stop = [False]
+        th = threading.Thread(target=lambda: d.run(lambda: stop[0]), daemon=True)
+        th.start()
+        emu = PlantEmulator(pcfg, load_scenario("bump"), bp, Codec())
+        assert emu.wait_for_controller(5, lambda: False)
+        emu.run(lambda: False)
+        stop[0] = True
+        th.join(10)
+    finally:
+        sink.close()
+        bc.shutdown()
+        bp.shutdown()
+    files = sink.paths                                            # oldest first
+    assert len(files) >= 3 and set(files) == set(tmp_path.glob("controller*.mcap"))
+    steps = [m["step"] for f in files for _, _, m in iter_log(f, ["/controller/step"])]
+    assert steps == list(range(len(steps))) and len(steps) > 500
