@@ -65,6 +65,10 @@ def main() -> None:
               f"{100 * cpu if cpu is not None else float('nan'):5.1f} %")
         cl = out["adaptive"].get("latency_us") or {}
         print(f"  {'':<24}  controller-side sample->command {fmt(cl)}")
+        cf = logs / rid / "adaptive" / "controller-summary.json"
+        if cf.exists():
+            csum = json.loads(cf.read_text())
+            print(f"  {'':<24}  controller peak RSS {csum.get('max_rss_mb')} MB, plant peak RSS {ps.get('max_rss_mb')} MB")
     out = rig(logs, "echo", "--scenario", "iso-c", "--duration", str(args.floor_seconds), "--controllers", "echo",
               "--set-plant", "log.enabled=false", "--no-report")
     echo = plant_summary(logs, "echo", "echo")

@@ -20,6 +20,7 @@ import gc
 import heapq
 import json
 import logging
+import resource
 import sys
 import time
 from pathlib import Path
@@ -305,7 +306,8 @@ class PlantEmulator:
     def summary(self) -> dict:
         n = len(self.commands_seq)
         wall = getattr(self, "wall_s", None)
-        return {"samples": n, "mode": "lockstep" if self.lockstep else "realtime", "wall_s": wall,
+        return {"max_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
+                "samples": n, "mode": "lockstep" if self.lockstep else "realtime", "wall_s": wall,
                 "steps_per_s": n / wall if wall else None, "cpu_s": getattr(self, "cpu_s", None),
                 "round_trip_us": self.h_rtt.summary(), "deadline_lateness_us": self.h_lateness.summary(),
                 "late_commands": self.late_commands, "late_share": self.late_commands / n if n else None,

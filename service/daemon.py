@@ -22,6 +22,7 @@ import errno
 import gc
 import json
 import logging
+import resource
 import math
 import time
 from dataclasses import dataclass
@@ -438,7 +439,8 @@ class ControllerDaemon:
                                        "counters": {"samples": self.counters.samples}}, time.time_ns())
 
     def summary(self) -> dict:
-        return {"samples": self.counters.samples, "latency_us": self.h_latency.summary(),
+        return {"max_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
+                "samples": self.counters.samples, "latency_us": self.h_latency.summary(),
                 "compute_us": self.h_compute.summary(), "sample_period_us": self.h_period.summary(),
                 "counters": self.counter_dict(), "tx_last_error": self.tx.last_error,
                 "log_rotation_open_us": list(self.rotator.open_us) if self.rotator is not None else [],
