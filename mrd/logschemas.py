@@ -230,3 +230,9 @@ def schema_for(topic: str) -> dict[str, Any]:
         return copy.deepcopy(REGISTRY[topic][1])
     except KeyError:
         raise KeyError(f"log topic {topic!r} is not registered; see mrd.logschemas.register_topic") from None
+
+
+def sent_frame(arbitration_id: int, data: bytes, wall_ns: int) -> dict:
+    """The `/can/tx` record (schema can.frame) of a classical 11-bit frame this process sent."""
+    return {"timestamp_s": wall_ns / 1e9, "arbitration_id": arbitration_id, "is_extended": False,
+            "is_rx": False, "dlc": len(data), "data": data.hex()}

@@ -27,6 +27,7 @@ from pathlib import Path
 
 from mrd import cli, runs
 from mrd.config import Param, Schema
+from mrd.logschemas import sent_frame
 from mrd.logsetup import setup_logging
 from mrd.mcaplog import LogRotator
 from mrd.sdnotify import Notifier
@@ -121,8 +122,7 @@ class PlantEmulator:
         send_frame(self.bus, fid, data, self.tx)
         if self.log_frames:
             wall = time.time_ns()
-            self.log.write("/can/tx", {"timestamp_s": wall / 1e9, "arbitration_id": fid, "is_extended": False,
-                                       "is_rx": False, "dlc": len(data), "data": data.hex()}, wall)
+            self.log.write("/can/tx", sent_frame(fid, data, wall), wall)
 
     def flush_pending(self, now: int) -> None:
         while self.pending and self.pending[0][0] <= now:

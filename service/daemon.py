@@ -29,6 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from mrd import cli, runs
+from mrd.logschemas import sent_frame
 from mrd.logsetup import RateLimitedLogger, setup_logging
 from mrd.sdnotify import Notifier
 from mrd.mcaplog import LogRotator
@@ -240,8 +241,7 @@ class ControllerDaemon:
             wall = time.time_ns()
             w = self.log.write
             if self.log_frames:
-                w("/can/tx", {"timestamp_s": wall / 1e9, "arbitration_id": fid, "is_extended": False,
-                              "is_rx": False, "dlc": 8, "data": data.hex()}, wall)
+                w("/can/tx", sent_frame(fid, data, wall), wall)
             w("/controller/sample", {"counter": s.counter, "z_def_m": s.z_def_m, "v_def_mps": s.v_def_mps,
                                      "f_d_n": s.f_d_n, "z_s_m": s.z_s_m, "dz_s_mps": s.dz_s_mps,
                                      "i_meas_a": s.i_meas_a}, wall)
@@ -306,8 +306,7 @@ class ControllerDaemon:
             self.counters.fallback_commands += 1
             if self.log_frames:
                 wall = time.time_ns()
-                self.log.write("/can/tx", {"timestamp_s": wall / 1e9, "arbitration_id": fid, "is_extended": False,
-                                           "is_rx": False, "dlc": 8, "data": data.hex()}, wall)
+                self.log.write("/can/tx", sent_frame(fid, data, wall), wall)
             self.next_safe_ns += self.period_ns
             if now - self.next_safe_ns > self.period_ns:      # missed periods are skipped, not burst
                 self.next_safe_ns = now + self.period_ns
@@ -379,8 +378,7 @@ class ControllerDaemon:
         if self.log is not None:
             wall = time.time_ns()
             if self.log_frames:
-                self.log.write("/can/tx", {"timestamp_s": wall / 1e9, "arbitration_id": fid, "is_extended": False,
-                                           "is_rx": False, "dlc": 8, "data": data.hex()}, wall)
+                self.log.write("/can/tx", sent_frame(fid, data, wall), wall)
             if self.counters.status_frames % 10 == 1:     # full status record at a few Hz
                 self.log.write("/controller/status", {
                     "state": self.S(self.state).name.lower(), "faults": faults,
