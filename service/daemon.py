@@ -11,7 +11,7 @@ one CurrentCommand that echoes the sample counter. Around that:
 - sd_notify READY / STATUS / WATCHDOG (sent from the loop itself) / STOPPING; SIGTERM/SIGINT send the
   fallback current and stop cleanly (exit 0); SIGHUP rotates the MCAP file without missing a cycle.
 
-The loop's phases (`step()` below): receive -> on_sample (core step, command, log) -> periodic
+The loop's phases (`run()` below): receive -> on_sample (core step, command, log) -> periodic
 (safe-state timer, status, watchdog, rotation). Only the receive phase blocks, and only until the next
 periodic deadline.
 """
@@ -22,8 +22,8 @@ import errno
 import gc
 import json
 import logging
-import resource
 import math
+import resource
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,6 +34,7 @@ from mrd.logsetup import RateLimitedLogger, setup_logging
 from mrd.sdnotify import Notifier
 from mrd.mcaplog import LogRotator
 from mrd.timing import Histogram, setup_realtime
+from mrd.wire.codec import Sample
 from service.config import SCHEMA, core_config
 from service.control_law import FAULT_NO_AUTHORITY, FAULT_NONFINITE_ESTIMATE, FAULT_NONFINITE_INPUT
 from service.core import ControllerCore
@@ -180,7 +181,7 @@ class ControllerDaemon:
         r = self.assembler.feed(msg.arbitration_id, msg.data, msg.is_extended_id, msg.dlc)
         if r is None:
             return                                    # first frame of a sample, waiting for its partner
-        if type(r) is not type(self._sample_type):
+        if type(r) is not Sample:
             self.counters.rejected += 1
             if r.reason == "unknown_id":
                 self.counters.foreign_frames += 1
@@ -341,8 +342,6 @@ class ControllerDaemon:
         return d
 
     # ---------------------------------------------------------------- helpers
-    _sample_type = None
-
     def faults_now(self) -> int:
         f = self.window_faults
         if self.state == self.S.SAFE:
@@ -448,9 +447,6 @@ class ControllerDaemon:
 
     # ---------------------------------------------------------------- run
     def run(self, should_stop, take_rotate=lambda: False, max_samples: int | None = None) -> dict:
-        from mrd.wire.codec import Sample
-
-        self._sample_type = Sample.__new__(Sample)
         clock = self.clock
         while not should_stop():
             if self.stall_at_ns is not None and clock() >= self.stall_at_ns:
