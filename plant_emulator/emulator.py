@@ -377,11 +377,15 @@ def _main(argv: list[str]) -> int:
             log.warning("no ControllerStatus within %.1f s; starting anyway", cfg["run.wait_for_controller_s"])
         log.info("playing %s (%d samples, %s) on %s", scenario.name, emu.n_samples, cfg["run.mode"], spec or "default bus")
         notifier.status(f"playing {scenario.name}")
-        prog = None
-        if args.progress:
-            prog = lambda k, n: print(f"\r{PROG}: {scenario.name} {100 * k / n:5.1f} %", end="", file=sys.stderr)  # noqa: E731
-        summary = emu.run(lambda: signals.stop_requested, prog, signals.take_rotate)
-        if args.progress:
+        tty = sys.stderr.isatty()
+        step = max(1, emu.n_samples // (20 if tty else 4))
+
+        def prog(k, n):
+            if k % step < 500:                            # run() reports every 500 samples
+                print(f"{chr(13) if tty else ''}{PROG}: {scenario.name} {100 * k / n:5.1f} %",
+                      end="" if tty else "\n", file=sys.stderr, flush=True)
+        summary = emu.run(lambda: signals.stop_requested, prog if args.progress else None, signals.take_rotate)
+        if args.progress and tty:
             print(file=sys.stderr)
         notifier.stopping()
     finally:
