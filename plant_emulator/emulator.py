@@ -32,6 +32,7 @@ from mrd.logsetup import setup_logging
 from mrd.mcaplog import LogRotator
 from mrd.sdnotify import Notifier
 from mrd.timing import Histogram, setup_realtime, sleep_until_ns
+from mrd.wire.bus import BUS_GONE_ERRNOS
 from plant_emulator.faults import FaultInjector
 from plant_emulator.scenarios import BUILTIN, ScenarioError, load_scenario
 
@@ -70,7 +71,7 @@ class PlantEmulator:
     """Bus shell around a plant core. `clock` is monotonic integer ns; `log_sink` an McapLog or None."""
 
     def __init__(self, cfg, scenario, bus, codec, log_sink=None, notifier: Notifier | None = None,
-                 clock=time.monotonic_ns):
+                 clock=time.monotonic_ns, reopen_bus=None):
         from mrd.wire.bus import OwnFrameFilter, TxStats
         from mrd.wire.quantize import SensorWire
 
@@ -114,6 +115,11 @@ class PlantEmulator:
         self.rotations = 0
         self.rotate_every = int(cfg["log.rotate_minutes"] * 60 / self.period_s)    # in samples; 0: never
         self.rotator = LogRotator(log_sink) if log_sink is not None else None
+        # `reopen_bus()` opens the bus again when its interface went away (ENXIO/ENODEV: a deleted and
+        # re-created SocketCAN interface never recovers on the old socket); at most once a second
+        self.reopen_bus = reopen_bus
+        self.next_reopen_ns = 0
+        self.bus_reopens = 0
 
     # ---------------------------------------------------------------- bus
     def send(self, fid: int, data: bytes) -> None:
@@ -160,6 +166,22 @@ class PlantEmulator:
             return False
         self.rejected += 1
         return False
+
+    def try_reopen(self, now: int) -> None:
+        self.next_reopen_ns = now + 1_000_000_000
+        try:
+            new = self.reopen_bus()
+        except Exception as e:  # noqa: BLE001 - still gone: keep playing, retry in a second
+            log.warning("cannot reopen the bus yet: %s", e)
+            return
+        old, self.bus = self.bus, new
+        self.tx.last_errno = None
+        self.bus_reopens += 1
+        try:
+            old.shutdown()
+        except Exception:  # noqa: BLE001
+            pass
+        log.warning("bus reopened (its interface had gone away)")
 
     def wait_for_controller(self, timeout_s: float, should_stop) -> bool:
         """Wait for any ControllerStatus frame (the controller sends them from start-up)."""
@@ -270,6 +292,8 @@ class PlantEmulator:
                 self.missing_commands += 1
             # phase 3: advance with the held command, like a coil driver
             now = clock()
+            if self.tx.last_errno in BUS_GONE_ERRNOS and self.reopen_bus is not None and now >= self.next_reopen_ns:
+                self.try_reopen(now)
             i_apply = self.i_cmd
             if self.last_cmd_ns is None or now - self.last_cmd_ns > self.cmd_timeout_ns:
                 if not (self.lockstep and self.last_cmd_ns is not None):
@@ -314,7 +338,7 @@ class PlantEmulator:
                 "missing_commands": self.missing_commands, "lockstep_timeouts": self.lockstep_timeouts,
                 "deadline_slips": self.deadline_slips,
                 "commands": self.commands, "fallback_commands": self.fallback_commands,
-                "coil_fallback_periods": self.applied_fallback, "rejected_frames": self.rejected,
+                "coil_fallback_periods": self.applied_fallback, "bus_reopens": self.bus_reopens, "rejected_frames": self.rejected,
                 "controller_status": (None if self.decoder.status is None else
                                       {k: getattr(self.decoder.status, k) for k in self.decoder.status.__slots__}),
                 "faults_injected": self.faults.counts.as_dict(), "tx": {"sent": self.tx.sent, "dropped": self.tx.dropped,
@@ -365,11 +389,13 @@ def _main(argv: list[str]) -> int:
                                           ("plant_params.json", json.dumps(params.as_dict(), indent=2),
                                            "application/json")])
     spec = cfg["bus.spec"] or None
-    bus = runs.open_bus_for(spec, (codec.CURRENT_COMMAND_ID, codec.CONTROLLER_STATUS_ID), sink)
+    receive_ids = (codec.CURRENT_COMMAND_ID, codec.CONTROLLER_STATUS_ID)
+    bus = runs.open_bus_for(spec, receive_ids, sink)
     try:
         rt = setup_realtime(cfg["realtime.sched_fifo"], cfg["realtime.priority"], cfg["realtime.cpu"],
                             cfg["realtime.gc_freeze"], log)
-        emu = PlantEmulator(cfg, scenario, bus, codec, sink, notifier)
+        emu = PlantEmulator(cfg, scenario, bus, codec, sink, notifier,
+                            reopen_bus=lambda: runs.open_bus_for(spec, receive_ids))
         if sink is not None:
             sink.add_metadata("mrd.realtime", rt)
         notifier.ready(status=f"waiting for the controller on {spec or 'default bus'}")

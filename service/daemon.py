@@ -18,7 +18,6 @@ periodic deadline.
 from __future__ import annotations
 
 import argparse
-import errno
 import gc
 import json
 import logging
@@ -34,6 +33,7 @@ from mrd.logsetup import RateLimitedLogger, setup_logging
 from mrd.sdnotify import Notifier
 from mrd.mcaplog import LogRotator
 from mrd.timing import Histogram, setup_realtime
+from mrd.wire.bus import BUS_GONE_ERRNOS
 from mrd.wire.codec import Sample
 from service.config import SCHEMA, core_config
 from service.control_law import FAULT_NO_AUTHORITY, FAULT_NONFINITE_ESTIMATE, FAULT_NONFINITE_INPUT
@@ -46,7 +46,6 @@ PROG = "mrd-controller"
 STATUS_NOTIFY_PERIOD_NS = 1_000_000_000
 GC_PERIOD_NS = 1_000_000_000
 BUS_REOPEN_PERIOD_NS = 1_000_000_000
-BUS_GONE_ERRNOS = frozenset((errno.ENXIO, errno.ENODEV))  # interface deleted: the socket never recovers
 
 
 def step_record(step: int, s, r, mode: str, timing: dict | None = None) -> dict:

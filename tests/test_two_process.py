@@ -189,3 +189,39 @@ def test_periodic_rotation_bounds_each_file_and_loses_no_step(tmp_path):
     assert len(files) >= 3 and set(files) == set(tmp_path.glob("controller*.mcap"))
     steps = [m["step"] for f in files for _, _, m in iter_log(f, ["/controller/step"])]
     assert steps == list(range(len(steps))) and len(steps) > 500
+
+
+def test_plant_reopens_its_bus_when_the_interface_went_away():
+    """A SocketCAN socket whose interface was deleted keeps failing with ENXIO (docs/vcan.md); the plant,
+    like the controller, opens the bus again and goes on sending on the new one."""
+    import errno
+
+    class GoneBus:
+        def __init__(self):
+            self.shut = False
+
+        def send(self, msg, timeout=None):
+            raise can.CanOperationError("Failed to transmit: No such device or address", errno.ENXIO)
+
+        def recv(self, timeout=None):
+            return None
+
+        def shutdown(self):
+            self.shut = True
+
+    pcfg = PLANT_SCHEMA.load(None, ["run.mode=realtime", "scenario.duration_s=0.05", "log.enabled=false"])
+    listener = can.Bus(interface="virtual", channel="reopen")
+    fresh = can.Bus(interface="virtual", channel="reopen")
+    gone = GoneBus()
+    try:
+        emu = PlantEmulator(pcfg, load_scenario("bump"), gone, Codec(), reopen_bus=lambda: fresh)
+        summary = emu.run(lambda: False)
+        assert summary["bus_reopens"] == 1 and gone.shut
+        assert emu.tx.errors == 2                  # the two sensor frames of the first sample failed
+        got = 0
+        while listener.recv(0.0) is not None:
+            got += 1
+        assert got == 2 * (summary["samples"] - 1)  # every later sample went out on the new bus
+    finally:
+        listener.shutdown()
+        fresh.shutdown()

@@ -39,6 +39,8 @@ from mrd.cli import EXIT_USAGE, BusUnavailableError
 from mrd.netns import DEFAULT_HOP_LIMIT, DEFAULT_MCAST_GROUP_V4, in_private_netns
 
 DEFAULT_SPEC = "socketcan:vcan0"
+# a SocketCAN socket whose interface was deleted keeps failing with these, even after the interface is back
+BUS_GONE_ERRNOS = frozenset((errno.ENXIO, errno.ENODEV))
 ENV_VAR = "MRD_BUS"
 
 VCAN_HELP = ("create it: sudo modprobe vcan && sudo ip link add dev {ch} type vcan && "
