@@ -603,7 +603,8 @@ def play_to_bus(path: str | Path, spec: str | None, speed: float = 1.0, topic: s
             last_due = due
             while clock() < due - spin_ns:
                 # slack time: drain what others send (an unread virtual/udp bus queue grows without bound)
-                got = bus.recv(min((due - spin_ns - clock()) / 1e9, 0.01))
+                # (clamped at 0: the deadline can pass between the loop test and this line)
+                got = bus.recv(min(max(due - spin_ns - clock(), 0) / 1e9, 0.01))
                 if got is not None:
                     res.received += 1
             sleep_until_ns(due, spin_ns, clock)
