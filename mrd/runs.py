@@ -11,6 +11,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 from mrd import cli
+from mrd.config import Param
 
 
 def default_run_id() -> str:
@@ -49,3 +50,22 @@ def open_bus_for(spec: str | None, receive_ids, sink=None):
         if sink is not None:
             sink.close()
         raise
+
+
+def daemon_params(log_name: str, fifo_priority: int) -> list[Param]:
+    """The bus, log and real-time keys both daemons declare (one definition, two schemas)."""
+    return [
+        Param("bus.spec", str, "", "", "bus to open (socketcan:vcan0, udp_multicast:239.74.163.2, virtual:name, "
+              "interface:channel,opt=val); empty: $MRD_BUS, python-can configuration, or socketcan:vcan0"),
+        Param("log.folder", str, "logs", "", f"folder of the run folders; {log_name}.mcap goes to <folder>/<run_id>/"),
+        Param("log.run_id", str, "", "", "run folder name; empty: UTC time stamp"),
+        Param("log.enabled", bool, True, "", f"write {log_name}.mcap"),
+        Param("log.frames", bool, True, "", "log every CAN frame received and sent"),
+        Param("log.rotate_minutes", float, 60.0, "min", "start a new MCAP file this often (bounds the writer's index "
+              "memory on long runs, about 17 MB per hour of file); 0: only on SIGHUP", min=0.0, max=1e6),
+        Param("realtime.sched_fifo", bool, False, "", "ask for SCHED_FIFO (warning when not permitted)"),
+        Param("realtime.priority", int, fifo_priority, "", "SCHED_FIFO priority", min=1, max=99),
+        Param("realtime.cpu", int, -1, "", "pin the process to this CPU (-1: no affinity)", min=-1, max=4095),
+        Param("realtime.gc_freeze", bool, True, "", "freeze the heap after start-up and keep the cyclic GC out of "
+              "the loop"),
+    ]

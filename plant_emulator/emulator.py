@@ -53,17 +53,7 @@ SCHEMA = Schema([
     Param("run.spin_us", float, 200.0, "us", "realtime: busy-wait this long before each deadline", min=0.0, max=1000.0),
     Param("coil.command_timeout_ms", float, 20.0, "ms", "no valid command for this long: the coil driver applies 0 A",
           min=1.0, max=10000.0),
-    Param("bus.spec", str, "", "", "bus to open (see mrd-controller); empty: python-can configuration or socketcan:vcan0"),
-    Param("log.folder", str, "logs", "", "folder of the run folders; plant.mcap goes to <folder>/<run_id>/"),
-    Param("log.run_id", str, "", "", "run folder name; empty: UTC time stamp"),
-    Param("log.enabled", bool, True, "", "write plant.mcap"),
-    Param("log.frames", bool, True, "", "log every CAN frame received and sent"),
-    Param("log.rotate_minutes", float, 60.0, "min", "start a new MCAP file this often (bounds the writer's index "
-          "memory on long runs); 0: only on SIGHUP", min=0.0, max=1e6),
-    Param("realtime.sched_fifo", bool, False, "", "ask for SCHED_FIFO (warning when not permitted)"),
-    Param("realtime.priority", int, 60, "", "SCHED_FIFO priority", min=1, max=99),
-    Param("realtime.cpu", int, -1, "", "pin the process to this CPU (-1: no affinity)", min=-1, max=4095),
-    Param("realtime.gc_freeze", bool, True, "", "freeze the heap after start-up, GC only in slack time"),
+    *runs.daemon_params("plant", fifo_priority=60),
 ], name="plant")
 
 

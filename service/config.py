@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from mrd.config import Config, Param, Schema
 from mrd.params import PAPER
+from mrd.runs import daemon_params
 from service.control_law import AdaptiveConfig
 from service.core import CONTROLLERS, CoreConfig
 from service.estimator import EstimatorConfig
@@ -73,19 +74,7 @@ PARAMS = [
           "stuck: the samples are rejected", min=2, max=100000),
     Param("safety.stuck_motion_mps", float, 0.01, "m/s", "piston-velocity change over the window that counts as "
           "moving (stuck-sensor check)", min=0.0, max=10.0),
-    Param("realtime.sched_fifo", bool, False, "", "ask for SCHED_FIFO (warning when not permitted)"),
-    Param("realtime.priority", int, 50, "", "SCHED_FIFO priority", min=1, max=99),
-    Param("realtime.cpu", int, -1, "", "pin the process to this CPU (-1: no affinity)", min=-1, max=4095),
-    Param("realtime.gc_freeze", bool, True, "", "freeze the heap after start-up and keep the cyclic GC out of the loop"),
-    # bus and logs
-    Param("bus.spec", str, "", "", "bus to open (socketcan:vcan0, udp_multicast:239.74.163.2, virtual:name, "
-          "interface:channel,opt=val); empty: python-can configuration or socketcan:vcan0"),
-    Param("log.folder", str, "logs", "", "folder of the run folders; the run's MCAP goes to <folder>/<run_id>/"),
-    Param("log.run_id", str, "", "", "run folder name; empty: UTC time stamp"),
-    Param("log.enabled", bool, True, "", "write controller.mcap"),
-    Param("log.frames", bool, True, "", "log every CAN frame received and sent"),
-    Param("log.rotate_minutes", float, 60.0, "min", "start a new MCAP file this often (bounds the writer's index "
-          "memory on long runs, about 17 MB per hour of file); 0: only on SIGHUP", min=0.0, max=1e6),
+    *daemon_params("controller", fifo_priority=50),
     # test hooks: keep at 0 in service
     Param("debug.stall_after_s", float, 0.0, "s", "TEST ONLY: after this long in the loop, stall the loop once "
           "for debug.stall_s (no frames, no WATCHDOG=1) to check a watchdog; 0: never", min=0.0, max=86400.0),
