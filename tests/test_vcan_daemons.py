@@ -409,9 +409,12 @@ def test_link_down_up_safe_state_and_resume(vcan, tmp_path, plant_of):
         ctl.kill()
     assert answered == 5, f"controller did not resume: {ctl.stderr[-2000:]}"
     c = s["counters"]
-    assert c["recv_errors"] >= 1 and c["safe_entries"] >= 1 and c["tx_errors"] > 0
-    assert "Network is down" in s["tx_last_error"] or c["recv_errors"] >= 1
-    assert "receive failed" in ctl.stderr and "Network is down" in ctl.stderr
+    # The kernel reports a link going down once per socket, as a pending socket error: whichever call
+    # comes first consumes it, the blocked receive or a fallback-command send. So the daemon reports it
+    # as a receive error or as send errors (both seen here), and the log line says why either way.
+    assert c["safe_entries"] >= 1
+    assert c["recv_errors"] >= 1 or c["tx_errors"] > 0
+    assert ("receive failed" in ctl.stderr or "send failed" in ctl.stderr) and "Network is down" in ctl.stderr
     assert s["samples"] == 10 and c["bus_reopens"] == 0
 
 
