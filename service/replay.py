@@ -33,39 +33,30 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterable, NamedTuple
+from typing import Any, Callable, Iterable
 
 from mrd import cli
+from mrd.wire.codec import Sample
 
 PROG = "mrd-replay"
 SAMPLE_TOPIC = "/controller/sample"
 STEP_TOPIC = "/controller/step"
 IGNORED_FIELDS = frozenset({"timing"})      # wall-clock fields of a step record
-SAMPLE_FIELDS = ("counter", "z_def_m", "v_def_mps", "f_d_n", "z_s_m", "dz_s_mps", "i_meas_a")
+SAMPLE_FIELDS = Sample.__slots__            # the daemon logs samples field for field (mrd.logschemas SAMPLE)
 CONTEXT_COLUMNS = ("current_cmd_a", "s1")    # shown for the steps before a divergence
 PROGRESS_PERIOD_S = 1.0
 MISSING = "<missing>"
 
 
-class LoggedSample(NamedTuple):
-    """A `/controller/sample` record as the core consumes it (null -> NaN)."""
-    counter: int
-    z_def_m: float
-    v_def_mps: float
-    f_d_n: float
-    z_s_m: float
-    dz_s_mps: float
-    i_meas_a: float
-
-
-def sample_from_dict(d: dict) -> LoggedSample:
-    """Raises ValueError naming the missing field."""
+def sample_from_dict(d: dict) -> Sample:
+    """The wire Sample the daemon stepped, rebuilt from its `/controller/sample` record (null -> NaN).
+    Raises ValueError naming the missing field."""
     try:
         c = int(d["counter"])
         vals = [math.nan if d[k] is None else float(d[k]) for k in SAMPLE_FIELDS[1:]]
     except KeyError as e:
         raise ValueError(f"sample record without field {e.args[0]!r}") from None
-    return LoggedSample(c, *vals)
+    return Sample(c, *vals)
 
 
 # ------------------------------------------------------------------------------------------ comparison
