@@ -2,9 +2,9 @@
 
     .venv/bin/python bench/bench_core.py [--steps N]
 
-Step cost: estimator + adaptive law (service.core.ControllerCore.step) on recorded bump-road samples,
+Step cost: estimator + adaptive law (cores.controller.ControllerCore.step) on recorded bump-road samples,
 per call, median / p99 in microseconds, beside the cost of the plant step in the same run.
-Simulation speed: `mrd.sim.run` on the bump (3 s) and iso-c (10 s) scenarios, simulated seconds per wall
+Simulation speed: `tools.sim.run` on the bump (3 s) and iso-c (10 s) scenarios, simulated seconds per wall
 second, for each controller.
 """
 from __future__ import annotations
@@ -14,9 +14,9 @@ import gc
 import statistics
 import time
 
-from mrd.sim import run
-from plant_emulator.scenarios import load_scenario
-from service.core import CONTROLLERS, ControllerCore, CoreConfig
+from tools.sim import run
+from cores.scenarios import load_scenario
+from cores.controller import CONTROLLERS, ControllerCore, CoreConfig
 
 
 from _env import print_header  # noqa: E402  (bench/ is on sys.path when a script runs)

@@ -28,7 +28,7 @@ from regenerate import lockstep_run  # noqa: E402
 
 from mrd import mcaplog  # noqa: E402
 from mrd.mcaplog import LogReadReport, iter_messages  # noqa: E402
-from service import replay as rp  # noqa: E402
+from tools import replay as rp  # noqa: E402
 
 
 from _env import print_header  # noqa: E402  (bench/ is on sys.path when a script runs)
@@ -75,7 +75,7 @@ def main() -> None:
         samples = [rp.sample_from_dict(m.data) for m in msgs if m.topic == rp.SAMPLE_TOPIC]
         logged = [m.data for m in msgs if m.topic == rp.STEP_TOPIC]
         from service.config import SCHEMA, core_config
-        from service.core import ControllerCore
+        from cores.controller import ControllerCore
         from service.daemon import step_record
         cfg = core_config(SCHEMA.defaults())
         results: list = []

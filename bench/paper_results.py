@@ -17,8 +17,8 @@ import json
 
 from _env import print_header  # bench/ is on sys.path when the script runs
 
-from mrd.sim import controller_config, run
-from plant_emulator.scenarios import load_scenario
+from tools.sim import controller_config, run
+from cores.scenarios import load_scenario
 from service.config import core_config
 
 SPEC_CASE2 = {"passive, 0 A": 0.0892, "passive, 2 A": 0.1041, "on-off skyhook": 0.0821,

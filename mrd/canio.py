@@ -24,44 +24,15 @@ from typing import Any, Iterable, Iterator
 import can
 from can.io.generic import MessageReader, SizedMessageWriter
 
-from . import logschemas
-from .mcaplog import LogError, LogReadReport, McapLog, _open_checked, iter_messages
+from mrd import logschemas
+from mrd.logschemas import frame_to_dict
+from mrd.mcaplog import LogError, LogReadReport, McapLog, _open_checked, iter_messages
 
 __all__ = ["frame_to_dict", "dict_to_frame", "MCAPWriter", "MCAPReader", "CAN_TOPICS"]
 
 log = logging.getLogger("mrd.canio")
 
 CAN_TOPICS = (logschemas.TOPIC_CAN_RX, logschemas.TOPIC_CAN_TX)
-
-
-def frame_to_dict(msg: can.Message) -> dict[str, Any]:
-    """The `can.frame` dict of a python-can Message (data as lower-case hex).
-
-    Optional flags (is_remote, is_error, is_fd, bitrate_switch) appear only when set, and `channel`
-    only when the message has one, so a classical frame stays small.
-    """
-    d: dict[str, Any] = {
-        "timestamp_s": float(msg.timestamp or 0.0),
-        "arbitration_id": msg.arbitration_id,
-        "is_extended": msg.is_extended_id,
-        "is_rx": msg.is_rx,
-        "dlc": msg.dlc,
-        "data": bytes(msg.data).hex() if msg.data else "",
-    }
-    ch = msg.channel
-    if ch is not None:
-        d["channel"] = ch if isinstance(ch, (int, str)) and not isinstance(ch, bool) else str(ch)
-    if msg.is_remote_frame:
-        d["is_remote"] = True
-    if msg.is_error_frame:
-        d["is_error"] = True
-    if msg.is_fd:
-        d["is_fd"] = True
-        if msg.bitrate_switch:
-            d["bitrate_switch"] = True
-        if msg.error_state_indicator:
-            d["error_state_indicator"] = True
-    return d
 
 
 def dict_to_frame(d: dict[str, Any]) -> can.Message:

@@ -24,41 +24,23 @@ import traceback
 from pathlib import Path
 from typing import TYPE_CHECKING, Callable, Mapping, NoReturn, Sequence, TextIO
 
-if TYPE_CHECKING:  # avoid the import cycle at run time: mrd.config imports UserError from here
+if TYPE_CHECKING:  # only for annotations: mrd.config is heavier than the scripts' --help needs
     from mrd.config import Config, Schema
 
-EXIT_OK = 0
-EXIT_FAILURE = 1          # internal error (a bug), or a replay whose outputs do not match the reference
-EXIT_USAGE = 2            # bad command line, bad configuration, unusable input file
-EXIT_UNAVAILABLE = 3      # the CAN bus (or another required device) cannot be opened
-EXIT_LOG_INCOMPLETE = 4   # a daemon ran and controlled, but its log lost messages (disk full, I/O error)
-EXIT_INTERRUPTED = 130    # SIGINT / Ctrl-C from a terminal
+from mrd.errors import (  # noqa: F401 - re-exported: every script uses cli.EXIT_*, cli.UserError
+    EXIT_OK,
+    EXIT_FAILURE,
+    EXIT_USAGE,
+    EXIT_UNAVAILABLE,
+    EXIT_LOG_INCOMPLETE,
+    EXIT_INTERRUPTED,
+    UserError,
+    UsageError,
+    InputError,
+    BusUnavailableError,
+)
 
 LOG_LEVELS = ("debug", "info", "warning", "error")
-
-
-class UserError(Exception):
-    """An error the user can fix; its message is one line saying what is wrong and what to do."""
-
-    exit_code: int = EXIT_USAGE
-
-
-class UsageError(UserError):
-    """Bad command-line usage that argparse cannot detect by itself (e.g. conflicting options)."""
-
-
-class InputError(UserError):
-    """An input file that exists but cannot be used (not an MCAP, wrong schema, truncated header...)."""
-
-
-class BusUnavailableError(UserError):
-    """The bus or device cannot be opened (no vcan0, no permission, missing python-can backend).
-
-    Subclass it for transport-specific errors (e.g. ``mrd.wire``'s BusOpenError) so that run_cli maps
-    them to EXIT_UNAVAILABLE; under systemd the unit's Restart=on-failure retries these.
-    """
-
-    exit_code = EXIT_UNAVAILABLE
 
 
 def call_cli(
@@ -124,10 +106,14 @@ def install_early() -> None:
     """Catch SIGTERM/SIGINT/SIGHUP from the very start of a console script, before its heavy imports
     (numpy, python-can, cantools: up to seconds on a loaded machine, during which a stop signal would
     otherwise kill the process with its default action). The daemon's own ShutdownSignals().install()
-    takes over what arrived meanwhile. Only for console-script launchers (mrd.launch)."""
+    takes over what arrived meanwhile. Only for the daemons' console-script launchers (`service.launch`, `plant_emulator.launch`);
+    also keeps asammdf out of the daemon."""
     global _EARLY
     if _EARLY is None:
         _EARLY = ShutdownSignals().install()
+    # The daemons never read or write MF4, but python-can imports asammdf (and pandas) for its MF4 format
+    # whenever the mf4 extra is installed: +0.5-1.2 s start-up and +60 MB RSS. Only mrd-export needs it.
+    sys.modules.setdefault("asammdf", None)
 
 
 class ArgumentParser(argparse.ArgumentParser):

@@ -33,7 +33,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator, Mapping, Sequence
 
-from mrd.cli import UserError
+from mrd.errors import UserError
 
 __all__ = ["ConfigError", "Param", "Schema", "Config", "Check", "MAX_FILE_BYTES"]
 

@@ -33,8 +33,8 @@ import threading
 import time
 from typing import Any, Iterable
 
-from . import cli, logschemas
-from .config import Param
+from mrd import cli, logschemas
+from mrd.config import Param
 
 log = logging.getLogger("mrd.live")
 
@@ -75,7 +75,7 @@ class LivePublisher:
             import foxglove
         except ImportError:
             raise LiveError("the live view needs foxglove-sdk: pip install foxglove-sdk (or set live.port=0)") from None
-        from .mcaplog import encode_message
+        from mrd.mcaplog import encode_message
 
         self._encode = encode_message
         self.topics = tuple(topics)

@@ -63,7 +63,7 @@ from mcap.exceptions import McapError
 from mcap.records import Attachment, Channel, Footer, Message, Metadata, Schema, Statistics
 from mcap.writer import CompressionType, Writer
 
-from . import logschemas
+from mrd import logschemas
 
 _log = logging.getLogger("mrd.mcaplog")
 
@@ -144,8 +144,7 @@ def _to_dict(msg: Any) -> dict:
     if hasattr(msg, "to_log_dict"):
         return msg.to_log_dict()
     if hasattr(msg, "arbitration_id"):  # python-can Message
-        from .canio import frame_to_dict  # lazy: keeps python-can out of plain imports
-        return frame_to_dict(msg)
+        return logschemas.frame_to_dict(msg)
     raise TypeError(f"cannot log a {type(msg).__name__}: pass a dict, a can.Message or an object "
                     "with to_log_dict()")
 
@@ -489,7 +488,7 @@ class McapLog:
 
     def _start_file(self, fh: IO[bytes], path: Path, rotated_from: Path | None) -> Writer:
         if self._backend == "foxglove":
-            from .fgwriter import FoxgloveWriter, _NoFile
+            from mrd.fgwriter import FoxgloveWriter, _NoFile
 
             fh.close()                                   # the Rust writer opens the (empty) file itself
             comp = {CompressionType.ZSTD: "zstd", CompressionType.LZ4: "lz4"}.get(self._compression, "none")

@@ -1,3 +1,3 @@
-from mrd.launch import plant
+from plant_emulator.launch import main
 
-plant()
+main()

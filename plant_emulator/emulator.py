@@ -31,7 +31,9 @@ import sys
 import time
 from pathlib import Path
 
-from mrd import cli, runs
+from mrd import cli
+
+from daemon_shell import runs
 from mrd.config import Param, Schema
 from mrd.logschemas import TOPIC_PLANT_COMMAND, sent_frame
 from mrd.logsetup import setup_logging
@@ -40,9 +42,9 @@ from mrd.sdnotify import Notifier
 from mrd.timing import Histogram, PhaseTimes, RxClock, peak_rss_mb, setup_realtime, sleep_until_ns
 from mrd.wire import limits
 from mrd.wire.bus import BUS_GONE_ERRNOS
-from plant_emulator.actuation import CommandSchedule
-from plant_emulator.faults import FaultInjector
-from plant_emulator.scenarios import BUILTIN, ScenarioError, load_scenario
+from cores.actuation import CommandSchedule
+from cores.faults import FaultInjector
+from cores.scenarios import BUILTIN, ScenarioError, load_scenario
 
 log = logging.getLogger("mrd.plant")
 PROG = "mrd-plant"

@@ -1,3 +1,3 @@
-from mrd.launch import controller
+from service.launch import main
 
-controller()
+main()

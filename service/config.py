@@ -8,19 +8,19 @@ from __future__ import annotations
 
 from mrd.config import Config, Param, Schema
 from mrd.params import PAPER
-from mrd.runs import daemon_checks, daemon_params
+from daemon_shell.runs import daemon_checks, daemon_params
 from mrd.wire import limits
-from service.baselines import INVERSES, BaselineConfig
-from service.control_law import AdaptiveConfig
-from service.lqr_design import DEFAULT_WEIGHTS
-from service.core import CONTROLLERS, BodyConstants, CoreConfig
-from service.estimator import EstimatorConfig
+from cores.baselines import INVERSES, BaselineConfig
+from cores.control_law import AdaptiveConfig
+from cores.lqr_design import DEFAULT_WEIGHTS
+from cores.controller import CONTROLLERS, BodyConstants, CoreConfig
+from cores.estimator import EstimatorConfig
 
 _A = AdaptiveConfig()
 _E = EstimatorConfig()
 _B = BaselineConfig()
 LQR_NAMES = ("z_s", "dz_s", "z_us", "dz_us")
-# F* = -K [z_s, dz_s, z_us, dz_us] at service.lqr_design.DEFAULT_WEIGHTS (tests/test_baselines.py re-derives it)
+# F* = -K [z_s, dz_s, z_us, dz_us] at cores.lqr_design.DEFAULT_WEIGHTS (tests/test_baselines.py re-derives it)
 LQR_DEFAULT_GAINS = (5942.482157733667, -717.6009726891593, 19742.084327982833, -1885.1438809300817)
 _C = CoreConfig()
 _BODY = BodyConstants()
@@ -37,7 +37,7 @@ PARAMS = [
     Param("controller.law", str, "adaptive", "", "control law: adaptive (paper, kappa > 0), adaptive-ce (the paper's "
           "law fed by the damper estimator: certainty equivalence), frozen (the paper's law with Theta_hat held at "
           "Theta_hat(0)), gradient (kappa = 0 and the gradient estimator), passive (fixed current), skyhook (on-off), "
-          "or a baseline of service/baselines.py: skyhook-continuous, groundhook, hybrid, add, sh-add, lqr",
+          "or a baseline of cores/baselines.py: skyhook-continuous, groundhook, hybrid, add, sh-add, lqr",
           choices=CONTROLLERS),
     Param("controller.dither_a", float, _C.dither_a, "A", "amplitude of a square-wave current dither added to the "
           "command for persistent excitation (0: none)", min=0.0, max=PAPER.i_max),
@@ -66,7 +66,7 @@ PARAMS = [
           "evaluation", min=1, max=100000),
     Param("adaptive.freeze_rate_per_s", float, _A.freeze_rate_per_s, "1/s", "the kappa term of a direction whose own "
           "rate kappa Gamma1_i M1_ii is below this holds (scale-aware excitation)", min=0.0, max=1e9),
-    # baselines (service/baselines.py): force laws go through the damper-model inverse
+    # baselines (cores/baselines.py): force laws go through the damper-model inverse
     Param("baselines.inverse", str, _B.inverse, "", "damper parameters of the force inverse: nominal, or estimated "
           "(the online estimator's y_I, c0, k0)", choices=INVERSES),
     Param("baselines.c_sky_nspm", float, _B.c_sky_nspm, "N s/m", "skyhook damping (skyhook-continuous, hybrid)",
@@ -77,7 +77,7 @@ PARAMS = [
           min=1e-3, max=1e4),
     Param("baselines.accel_filter_hz", float, _B.accel_filter_hz, "Hz", "low-pass of the differentiated body velocity "
           "(ADD, SH-ADD)", min=0.1, max=400.0),
-    *[Param(f"baselines.lqr_k_{n}", float, v, "", f"clipped-optimal LQR gain on {n} (python -m service.lqr_design "
+    *[Param(f"baselines.lqr_k_{n}", float, v, "", f"clipped-optimal LQR gain on {n} (python -m cores.lqr_design "
             f"prints them for other weights; defaults: weights {DEFAULT_WEIGHTS})", min=-1e9, max=1e9)
       for n, v in zip(LQR_NAMES, LQR_DEFAULT_GAINS)],
     # estimator, SPEC section 3

@@ -1,4 +1,4 @@
-"""mrd-controller: the controller daemon, a thin shell around `service.core.ControllerCore`.
+"""mrd-controller: the controller daemon, a thin shell around `cores.controller.ControllerCore`.
 
 One complete valid sample (DamperSensors + BodySensors, same counter) triggers exactly one core step and
 one CurrentCommand that echoes the sample counter. Around that:
@@ -43,7 +43,9 @@ import traceback
 from dataclasses import dataclass
 from pathlib import Path
 
-from mrd import cli, runs
+from mrd import cli
+
+from daemon_shell import runs
 from mrd.logschemas import sent_frame
 from mrd.logsetup import RateLimitedLogger, setup_logging
 from mrd.sdnotify import Notifier
@@ -52,9 +54,9 @@ from mrd.timing import Histogram, PhaseTimes, RxClock, peak_rss_mb, setup_realti
 from mrd.wire.bus import BUS_GONE_ERRNOS
 from mrd.wire.codec import Reason, Sample
 from service.config import SCHEMA, core_config
-from service.control_law import FAULT_NO_AUTHORITY, FAULT_NONFINITE_ESTIMATE, FAULT_NONFINITE_INPUT
-from service.core import ControllerCore, SampleClock
-from service.plausibility import RateCheck, RejectionDigest, StuckDetector
+from cores.control_law import FAULT_NO_AUTHORITY, FAULT_NONFINITE_ESTIMATE, FAULT_NONFINITE_INPUT
+from cores.controller import ControllerCore, SampleClock
+from cores.plausibility import RateCheck, RejectionDigest, StuckDetector
 
 log = logging.getLogger("mrd.controller")
 

@@ -10,13 +10,13 @@ import numpy as np
 import pytest
 
 from mrd.params import PAPER
-from mrd.sim import core_config_from, damper_tracking, main as sim_main, run
-from plant_emulator.plant import DamperBenchPlant, DamperDrift
-from plant_emulator.scenarios import ScenarioError, load_scenario, scenario_from_dict, with_ideal_actuator
-from service.control_law import AdaptiveConfig
-from service.core import ControllerCore, CoreConfig, SampleClock
-from service.estimator import DamperEstimator, EstimatorConfig
-from service.regressor import Eq27Filters, hyperbolic
+from tools.sim import core_config_from, damper_tracking, main as sim_main, run
+from cores.plant import DamperBenchPlant, DamperDrift
+from cores.scenarios import ScenarioError, load_scenario, scenario_from_dict, with_ideal_actuator
+from cores.control_law import AdaptiveConfig
+from cores.controller import ControllerCore, CoreConfig, SampleClock
+from cores.estimator import DamperEstimator, EstimatorConfig
+from cores.regressor import Eq27Filters, hyperbolic
 
 T = 1e-3
 W_TRUE = np.array(PAPER.control_truth())
@@ -302,7 +302,7 @@ def test_daemon_steps_dropped_frames_with_the_true_dt_and_replay_reproduces_it(t
     from pathlib import Path
 
     from mrd.mcaplog import read_log
-    from service import replay as rp
+    from tools import replay as rp
 
     path = Path(__file__).parent / "golden" / "regenerate.py"
     spec = importlib.util.spec_from_file_location("golden_regenerate_i12", path)
@@ -324,7 +324,7 @@ def test_daemon_steps_dropped_frames_with_the_true_dt_and_replay_reproduces_it(t
 
 
 def test_report_shows_the_drifting_truth_and_the_regulation_table(tmp_path):
-    from mrd import report
+    from tools import report
 
     sc = load_scenario("drift", 12.0)
     runs = {c: report.RunData.from_sim(run(sc, CoreConfig(controller=c))) for c in ("adaptive-ce", "frozen")}

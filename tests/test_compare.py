@@ -9,11 +9,11 @@ import sys
 
 import pytest
 
-from mrd import compare
+from tools import compare
 
 
 def cli(*args, cwd=None):
-    return subprocess.run([sys.executable, "-m", "mrd.compare", *args], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "tools.compare", *args], capture_output=True, text=True,
                           timeout=300, cwd=cwd)
 
 

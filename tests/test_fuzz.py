@@ -18,8 +18,8 @@ from hypothesis import strategies as st
 
 from mrd.config import ConfigError
 from mrd.wire.codec import Codec, Command, Rejection, Sample, StatusFrame
-from plant_emulator.faults import FaultInjector
-from plant_emulator.scenarios import FAULT_KINDS, ScenarioError, scenario_from_dict
+from cores.faults import FaultInjector
+from cores.scenarios import FAULT_KINDS, ScenarioError, scenario_from_dict
 from service.config import SCHEMA, core_config
 from service.daemon import ControllerDaemon
 

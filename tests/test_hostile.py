@@ -262,7 +262,7 @@ def _chunks(data: bytes):
 
 @pytest.mark.parametrize("where", ["first_chunk_payload", "middle_chunk_payload", "middle_chunk_length"])
 def test_5_readers_skip_a_damaged_chunk_and_say_so(tmp_path, where):
-    from mrd import candump
+    from tools import candump
     from mrd.mcaplog import LogReadReport, iter_messages
     path = _log_with_frames(tmp_path)
     good = list(iter_messages(path))
@@ -483,7 +483,7 @@ FAULT_CASES = [
 
 @pytest.mark.parametrize("text, needle", FAULT_CASES)
 def test_7_plant_fault_values_are_validated_before_the_run(tmp_path, text, needle):
-    from plant_emulator.scenarios import ScenarioError, load_scenario
+    from cores.scenarios import ScenarioError, load_scenario
     f = tmp_path / "bad.toml"
     f.write_text('duration_s = 0.5\n[[faults]]\nstart_s = 0.1\nduration_s = 0.1\n' + text)
     with pytest.raises(ScenarioError, match=needle):
@@ -570,21 +570,21 @@ def test_11_repeated_signals_finish_the_same_clean_shutdown(tmp_path, signals):
 # ------------------------------------------------------------------ 12
 def test_12_rig_validates_every_child_configuration_before_running_any(tmp_path):
     t0 = time.monotonic()
-    p = subprocess.run([sys.executable, "-m", "mrd.rig", "--logs", str(tmp_path), "--run-id", "r", "--bus", "virtual:rig",
+    p = subprocess.run([sys.executable, "-m", "tools.rig", "--logs", str(tmp_path), "--run-id", "r", "--bus", "virtual:rig",
                         "--controllers", "adaptive,passive", "--duration", "0.2",
                         "--set-controller", "limits.i_max_a=9"], capture_output=True, text=True, cwd=REPO, timeout=120)
     assert p.returncode == 2, p.stderr
     assert "limits.i_max_a" in p.stderr and "Traceback" not in p.stderr
     assert not (tmp_path / "r" / "adaptive").exists()             # no child ran
     assert time.monotonic() - t0 < 30
-    p = subprocess.run([sys.executable, "-m", "mrd.rig", "--logs", str(tmp_path), "--run-id", "r2", "--bus", "virtual:rig",
+    p = subprocess.run([sys.executable, "-m", "tools.rig", "--logs", str(tmp_path), "--run-id", "r2", "--bus", "virtual:rig",
                         "--controllers", "passive", "--set-plant", "coil.command_timeout_ms=-1"],
                        capture_output=True, text=True, cwd=REPO, timeout=120)
     assert p.returncode == 2 and "coil.command_timeout_ms" in p.stderr, p.stderr
 
 
 def test_12_a_run_whose_controller_failed_is_not_a_result(tmp_path, monkeypatch):
-    from mrd import rig
+    from tools import rig
     calls = []
 
     def fake_run_one(controller, scenario, spec, mode, out, *a, **kw):
@@ -593,9 +593,9 @@ def test_12_a_run_whose_controller_failed_is_not_a_result(tmp_path, monkeypatch)
         return {"controller": controller, "plant_rc": 0, "controller_rc": 1 if controller == "adaptive" else 0,
                 "wall_s": 1.0, "controller_cpu_s": None, "controller_stderr": ["boom"]}
     monkeypatch.setattr(rig, "run_one", fake_run_one)
-    monkeypatch.setattr("mrd.report.load_run", lambda folder: {"folder": folder})
-    monkeypatch.setattr("mrd.report.run_metrics", lambda run: {"peak_body_displacement_m": 0.0892})
-    monkeypatch.setattr("mrd.report.write_report", lambda *a, **kw: tmp_path / "report.html")
+    monkeypatch.setattr("tools.report.load_run", lambda folder: {"folder": folder})
+    monkeypatch.setattr("tools.report.run_metrics", lambda run: {"peak_body_displacement_m": 0.0892})
+    monkeypatch.setattr("tools.report.write_report", lambda *a, **kw: tmp_path / "report.html")
     rc = call_cli(rig._main, "mrd-rig", ["--logs", str(tmp_path), "--run-id", "r", "--bus", "virtual:x",
                                          "--controllers", "adaptive,passive", "--json"])
     assert rc == 1 and calls == ["adaptive", "passive"]
@@ -606,7 +606,7 @@ def test_12_a_run_whose_controller_failed_is_not_a_result(tmp_path, monkeypatch)
 
 def test_1_the_plant_survives_receive_errors_and_bad_frames_too():
     from plant_emulator.emulator import SCHEMA as PLANT, PlantEmulator
-    from plant_emulator.scenarios import load_scenario
+    from cores.scenarios import load_scenario
     script = []
     for _ in range(200):
         script += [can.CanOperationError("could not unpack received message"),
@@ -634,7 +634,7 @@ def test_11_a_stop_signal_during_start_up_still_ends_cleanly(tmp_path, tool):
 
 
 def test_7_every_scenario_table_key_has_a_declared_range():
-    from plant_emulator import scenarios as sc
+    from cores import scenarios as sc
     for table, keys in (("initial", sc._INITIAL), ("plant_options", sc._PLANT_OPTS), ("noise", sc._NOISE),
                         ("params", sc._PARAMS)):
         assert set(keys) <= set(sc._RANGES[table]), (table, set(keys) - set(sc._RANGES[table]))

@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 
 from mrd.params import PAPER
-from plant_emulator.plant import DamperBenchPlant, QuarterCarPlant, SensorNoise, damper_force
-from plant_emulator.roads import BumpRoad, IsoRoad, ISO8608_GD_N0, SineRoad, road_from_dict
-from plant_emulator.scenarios import load_scenario
+from cores.plant import DamperBenchPlant, QuarterCarPlant, SensorNoise, damper_force
+from cores.roads import BumpRoad, IsoRoad, ISO8608_GD_N0, SineRoad, road_from_dict
+from cores.scenarios import load_scenario
 
 T = 1e-3
 

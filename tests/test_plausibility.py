@@ -1,11 +1,11 @@
 """Stuck-sensor detector: flags a frozen signal the physics says must move, and nothing else."""
-from mrd.sim import run
+from tools.sim import run
 from mrd.wire.codec import Codec
 from mrd.wire.quantize import SensorWire
-from plant_emulator.plant import Measurement
-from plant_emulator.scenarios import load_scenario
-from service.core import CoreConfig
-from service.plausibility import StuckDetector
+from cores.plant import Measurement
+from cores.scenarios import load_scenario
+from cores.controller import CoreConfig
+from cores.plausibility import StuckDetector
 
 
 def samples(scenario, duration, controller="adaptive"):

@@ -1,4 +1,4 @@
-"""mrd-replay (service/replay.py): the controller's regression test, in the manner of openpilot's process replay.
+"""mrd-replay (tools/replay.py): the controller's regression test, in the manner of openpilot's process replay.
 
 What these tests guard:
 - a lockstep run of the real daemon replays bit for bit from its own log (core, configuration rebuilt
@@ -27,7 +27,7 @@ import pytest
 
 from mrd import cli
 from mrd.mcaplog import McapLog, read_log
-from service import replay as rp
+from tools import replay as rp
 
 GOLDEN_DIR = Path(__file__).resolve().parent / "golden"
 _spec = importlib.util.spec_from_file_location("golden_regenerate", GOLDEN_DIR / "regenerate.py")
@@ -108,17 +108,17 @@ def test_golden_log_replays_without_blas_or_lapack(monkeypatch):
 
 
 def _scale_c2(mp):          # one Taylor coefficient of exp/tanh, by 1e-12
-    from service import detmath
+    from cores import detmath
     mp.setattr(detmath, "_C2", detmath._C2 * (1.0 + 1e-12))
 
 
 def _drop_ln2_lo(mp):       # the low half of ln 2 in the argument reduction
-    from service import detmath
+    from cores import detmath
     mp.setattr(detmath, "_LN2_LO", 0.0)
 
 
 def _excitation_off_by_1e9(mp):   # the control law's excitation (slowest rate of M1) relatively off by 1e-9
-    import service.control_law as cl
+    import cores.control_law as cl
     real = cl.slowest_rate
     mp.setattr(cl, "slowest_rate", lambda *a: real(*a) * (1.0 + 1e-9))
 

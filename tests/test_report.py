@@ -1,6 +1,6 @@
-"""Tests of mrd.report: the rig's table, figures and report.html.
+"""Tests of tools.report: the rig's table, figures and report.html.
 
-Guards: metrics of a synthetic run have their known values and exactly the keys of `mrd.sim.metrics` plus
+Guards: metrics of a synthetic run have their known values and exactly the keys of `tools.sim.metrics` plus
 the rig's timing/fault keys; a run read back from MCAP logs (written here from an offline sim run) equals
 the sim's own series, estimates included, even with gaps in the answered samples; missing and truncated
 files are reported, not raised; the table fits 100 columns and names every controller; the report
@@ -16,12 +16,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mrd import report
+from tools import report
 from mrd.mcaplog import McapLog
 from mrd.params import G_MPS2, PAPER
-from mrd.sim import metrics, run
-from plant_emulator.scenarios import load_scenario
-from service.core import CoreConfig
+from tools.sim import metrics, run
+from cores.scenarios import load_scenario
+from cores.controller import CoreConfig
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 EXTRA_KEYS = {"latency_us", "round_trip_us", "late_share", "faults_seen", "faults_injected"}

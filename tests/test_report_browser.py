@@ -22,10 +22,10 @@ from pathlib import Path
 
 import pytest
 
-from mrd import report
-from mrd.sim import run
-from plant_emulator.scenarios import load_scenario
-from service.core import CoreConfig
+from tools import report
+from tools.sim import run
+from cores.scenarios import load_scenario
+from cores.controller import CoreConfig
 
 CHROMIUM = next((p for p in map(shutil.which, ("chromium", "chromium-browser", "google-chrome")) if p), None)
 FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",

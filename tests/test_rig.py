@@ -8,11 +8,11 @@ from pathlib import Path
 
 import pytest
 
-from mrd.sim import run as sim_run
+from tools.sim import run as sim_run
 from mrd.wire.codec import Codec
 from mrd.wire.quantize import SensorWire
-from plant_emulator.scenarios import load_scenario
-from service.core import CoreConfig
+from cores.scenarios import load_scenario
+from cores.controller import CoreConfig
 
 from _pair import require_netns
 
@@ -21,7 +21,7 @@ KEYS = ("peak_body_displacement_m", "rms_body_acceleration_mps2", "max_tyre_load
 
 
 def rig(tmp_path, *args, env=None, timeout=300):
-    return subprocess.run([sys.executable, "-m", "mrd.rig", "--logs", str(tmp_path), "--run-id", "r", "--json", *args],
+    return subprocess.run([sys.executable, "-m", "tools.rig", "--logs", str(tmp_path), "--run-id", "r", "--json", *args],
                           capture_output=True, text=True, cwd=REPO, timeout=timeout, env=env)
 
 

@@ -11,8 +11,8 @@ import can
 
 from mrd.wire.codec import Codec
 from mrd.wire.quantize import SensorWire
-from plant_emulator.faults import FaultInjector
-from plant_emulator.scenarios import scenario_from_dict
+from cores.faults import FaultInjector
+from cores.scenarios import scenario_from_dict
 from service.config import SCHEMA
 from service.daemon import ControllerDaemon
 

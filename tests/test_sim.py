@@ -5,9 +5,9 @@ import sys
 
 import pytest
 
-from mrd.sim import run
-from plant_emulator.scenarios import ScenarioError, load_scenario
-from service.core import CoreConfig
+from tools.sim import run
+from cores.scenarios import ScenarioError, load_scenario
+from cores.controller import CoreConfig
 
 SPEC_PEAK = {"passive": 0.0892, "skyhook": 0.0821, "adaptive": 0.0818, "gradient": 0.0818}
 
@@ -39,7 +39,7 @@ def test_passive_at_2A_is_worse(bump_results):
 def test_adaptive_estimate_moves_on_the_bump_and_frozen_does_not(bump_results):
     """The bump cannot tell adaptation from none by its peak (the command is saturated most of it, SPEC
     section 4): what can fail is whether Theta_hat moved. W2_hat < 0 is the projection's, not tested here."""
-    from service.control_law import AdaptiveConfig
+    from cores.control_law import AdaptiveConfig
 
     th0 = AdaptiveConfig().Theta0
     moved = bump_results["adaptive"].metrics["control_estimate"]
@@ -61,7 +61,7 @@ def test_case1_through_the_sim():
 
 
 def cli(*args):
-    return subprocess.run([sys.executable, "-m", "mrd.sim", *args], capture_output=True, text=True, timeout=120)
+    return subprocess.run([sys.executable, "-m", "tools.sim", *args], capture_output=True, text=True, timeout=120)
 
 
 def test_cli_json_keys():

@@ -17,7 +17,7 @@ from pathlib import Path
 import pyarrow.parquet as pq
 import pytest
 
-from mrd import sweep as sw
+from tools import sweep as sw
 
 GOLDEN = Path(__file__).resolve().parent / "golden" / "bump_lockstep.mcap"
 GRID = {"adaptive.K": [20, 40, 80], "scenario.road.speed_kmh": [30.0, 45.0]}
@@ -100,7 +100,7 @@ def test_a_failed_run_is_a_row_with_its_error():
 
 
 def cli(*args):
-    return subprocess.run([sys.executable, "-m", "mrd.sweep", *args], capture_output=True, text=True, timeout=300)
+    return subprocess.run([sys.executable, "-m", "tools.sweep", *args], capture_output=True, text=True, timeout=300)
 
 
 @pytest.mark.parametrize("args, expect", [

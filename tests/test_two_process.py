@@ -8,13 +8,13 @@ import threading
 import can
 import pytest
 
-from mrd.sim import run as sim_run
+from tools.sim import run as sim_run
 from mrd.wire.codec import Codec
 from mrd.wire.quantize import SensorWire
 from plant_emulator.emulator import SCHEMA as PLANT_SCHEMA, PlantEmulator
-from plant_emulator.scenarios import load_scenario
+from cores.scenarios import load_scenario
 from service.config import SCHEMA as CTRL_SCHEMA
-from service.core import CoreConfig
+from cores.controller import CoreConfig
 from service.daemon import ControllerDaemon
 
 from _pair import run_pair

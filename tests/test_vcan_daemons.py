@@ -119,10 +119,10 @@ def run_lockstep(tmp: Path, channel: str, duration_s: float, controller_opts: st
 
 def sim_commands(duration_s: float) -> list[float]:
     """The same scenario offline, with the wire's quantisation (what a lockstep run must reproduce)."""
-    from mrd.sim import run as sim_run
+    from tools.sim import run as sim_run
     from mrd.wire.quantize import SensorWire
-    from plant_emulator.scenarios import load_scenario
-    from service.core import CoreConfig
+    from cores.scenarios import load_scenario
+    from cores.controller import CoreConfig
 
     return sim_run(load_scenario("bump", duration_s), CoreConfig(controller="adaptive"), wire=SensorWire(Codec())).commands
 

@@ -37,7 +37,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from .crc import TABLE, XOR_OUT, e2e_crc_from_register, e2e_register
+from mrd.wire.crc import TABLE, XOR_OUT, e2e_crc_from_register, e2e_register
 
 COUNTER_SIGNAL = "AliveCounter"
 CRC_SIGNAL = "CRC"

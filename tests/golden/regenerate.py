@@ -43,7 +43,7 @@ def lockstep_run(folder: str | Path, duration_s: float = GOLDEN_DURATION_S, scen
     from mrd.wire.codec import Codec
     from plant_emulator.emulator import SCHEMA as PS
     from plant_emulator.emulator import PlantEmulator
-    from plant_emulator.scenarios import load_scenario
+    from cores.scenarios import load_scenario
     from service.config import SCHEMA as CS
     from service.daemon import ControllerDaemon
 
@@ -85,7 +85,7 @@ def main(argv: list[str] | None = None) -> int:
                     "mrd-replay's code")
     ap.add_argument("--out", type=Path, default=GOLDEN, help=f"where to write (default {GOLDEN})")
     args = ap.parse_args(argv)
-    from service.replay import _main as replay_main
+    from tools.replay import _main as replay_main
 
     if args.check:
         return replay_main([str(GOLDEN)])

@@ -73,7 +73,7 @@ class RunSpec:
 
 
 def _scenario_digest(name: str) -> str:
-    from plant_emulator.scenarios import BUILTIN
+    from cores.scenarios import BUILTIN
 
     if name in BUILTIN:
         return ""
@@ -164,8 +164,8 @@ def build(spec: RunSpec):
     """(Scenario, CoreConfig) of a run. Raises ScenarioError, ConfigError or ValueError naming the key."""
     import copy
 
-    from mrd.sim import controller_config
-    from plant_emulator.scenarios import BUILTIN, load_scenario, scenario_from_dict
+    from tools.sim import controller_config
+    from cores.scenarios import BUILTIN, load_scenario, scenario_from_dict
     from service.config import core_config
 
     base = load_scenario(spec.scenario)
@@ -187,7 +187,7 @@ def build(spec: RunSpec):
 
 def run_one(spec: RunSpec) -> dict:
     """One run of the sweep (in a worker): the row of the table. Never raises: a failure is a row."""
-    from mrd.sim import run
+    from tools.sim import run
 
     row: dict[str, Any] = {"run_id": spec.run_id, "scenario": spec.scenario, "controller": spec.controller,
                            "seed": spec.seed, **{k: v for k, v in spec.params}}
@@ -231,7 +231,7 @@ def expand(scenarios, controllers, grid: dict, seeds: int, random_n: int = 0, ra
 def validate(specs: list[RunSpec]) -> None:
     """Every distinct scenario / key / value builds before anything runs (exit 2 otherwise)."""
     from mrd.config import ConfigError
-    from plant_emulator.scenarios import ScenarioError
+    from cores.scenarios import ScenarioError
 
     seen = set()
     for s in specs:
@@ -449,7 +449,7 @@ def plot(rows: list[dict], metric: str, x: str, y: str, path: Path) -> Path:
 
 def replay_one(path: str) -> dict:
     """Replay one controller log and compare (a worker task): the row of the batch-replay table."""
-    from service import replay as rp
+    from tools import replay as rp
 
     t0 = time.perf_counter()
     row: dict[str, Any] = {"run_id": hashlib.sha1(path.encode()).hexdigest()[:16], "log": path}

@@ -11,7 +11,7 @@ re-executes itself inside `unshare -rn`, so every process of the run shares that
 can leave it). Where neither works it says exactly that and what would fix it.
 
 `--extra-delay-ms 0,1,2,5` runs every controller at every delay (the plant's `run.command_delay_ms`) in
-`logs/<run-id>/delay-<d>ms/<controller>/` and prints the table of `mrd.delaysweep` (peak and RMS body
+`logs/<run-id>/delay-<d>ms/<controller>/` and prints the table of `tools.delaysweep` (peak and RMS body
 displacement, RMS body acceleration, tyre-load ratio against the delay), with `delay_sweep.png`,
 `delay_sweep.txt` and `delay_sweep.json` in the run folder instead of report.html.
 """
@@ -28,7 +28,7 @@ import time
 from pathlib import Path
 
 from mrd import cli
-from mrd.runs import default_run_id
+from daemon_shell.runs import default_run_id
 from mrd.netns import DEFAULT_MCAST_GROUP_V4, in_private_netns, netns_argv, netns_available
 
 PROG = "mrd-rig"
@@ -190,7 +190,7 @@ def _main(argv: list[str]) -> int:
     bad = [c for c in ctls if c not in CONTROLLERS + ("echo",)]
     if bad or not ctls:
         raise cli.UsageError(f"--controllers: {', '.join(bad) or '(none)'} not known; choose from {', '.join(CONTROLLERS)}")
-    from plant_emulator.scenarios import ScenarioError, load_scenario
+    from cores.scenarios import ScenarioError, load_scenario
     try:
         sc = load_scenario(args.scenario, args.duration)
     except ScenarioError as e:
@@ -200,7 +200,7 @@ def _main(argv: list[str]) -> int:
     validate_children(ctls, args.scenario, args.mode, args.duration, args.set_controller, args.set_plant)
     delays = None
     if args.extra_delay_ms is not None:
-        from mrd.delaysweep import parse_delays
+        from tools.delaysweep import parse_delays
         try:
             delays = parse_delays(args.extra_delay_ms)
         except ValueError as e:
@@ -214,8 +214,8 @@ def _main(argv: list[str]) -> int:
         if how == "netns":
             # every process of the run must share one namespace: run the rest of the rig inside it
             run_id = args.run_id or default_run_id()
-            inner = [sys.executable, "-m", "mrd.rig", *argv, "--run-id", run_id, INSIDE_FLAG] \
-                if args.run_id is None else [sys.executable, "-m", "mrd.rig", *argv, INSIDE_FLAG]
+            inner = [sys.executable, "-m", "tools.rig", *argv, "--run-id", run_id, INSIDE_FLAG] \
+                if args.run_id is None else [sys.executable, "-m", "tools.rig", *argv, INSIDE_FLAG]
             if not args.quiet and not args.json:
                 print(f"{PROG}: no vcan0 here; using python-can udp_multicast inside a private network namespace",
                       file=sys.stderr)
@@ -241,7 +241,7 @@ def _main(argv: list[str]) -> int:
         if o["plant_rc"] != 0 or o["controller_rc"] != 0:
             say(f"{PROG}: {c}: plant exit {o['plant_rc']}, controller exit {o['controller_rc']}"
                 + (f"; controller said: {' | '.join(o['controller_stderr'])}" if o["controller_stderr"] else ""))
-    from mrd import report
+    from tools import report
     results, runs = {}, {}
     for c in ctls:
         o = outcomes[c]
@@ -281,8 +281,8 @@ def _main(argv: list[str]) -> int:
 
 
 def _delay_sweep(args, ctls: list[str], delays: list[float], spec: str, run_dir: Path, scenario: str, say) -> int:
-    """Every controller at every delay; the table, figure and JSON of `mrd.delaysweep`."""
-    from mrd import delaysweep, report
+    """Every controller at every delay; the table, figure and JSON of `tools.delaysweep`."""
+    from tools import delaysweep, report
 
     sweep: dict[str, dict[float, dict]] = {c: {} for c in ctls}
     failed = []

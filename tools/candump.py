@@ -1,6 +1,6 @@
 """Export the CAN frames of an MCAP log to the candump log format (`candump -L`).
 
-    python -m mrd.candump LOG.mcap [-o out.log] [--topic /can/rx] [--channel vcan0] [--direction]
+    python -m tools.candump LOG.mcap [-o out.log] [--topic /can/rx] [--channel vcan0] [--direction]
 
 One line per frame, `(1700000000.123456) vcan0 123#DEADBEEF`: timestamp in seconds with 6 decimals
 (the frame's own `timestamp_s`, or the log time with `--time log`), interface, identifier (3 hex digits,
@@ -19,8 +19,8 @@ from pathlib import Path
 from typing import Any, Iterable, TextIO
 
 from mrd import cli
-from . import logschemas
-from .mcaplog import LogError, LogReadReport, iter_messages
+from mrd import logschemas
+from mrd.mcaplog import LogError, LogReadReport, iter_messages
 
 __all__ = ["format_candump_line", "export_candump", "main"]
 
@@ -91,7 +91,7 @@ def _export(msgs: Iterable[Any], f: TextIO, channel: str | None, time_source: st
 
 def main(argv: list[str] | None = None) -> int:
     """CLI entry point; returns the process exit status (0 ok, 2 bad input)."""
-    ap = cli.ArgumentParser(prog="python -m mrd.candump", description=__doc__.split("\n\n")[0])
+    ap = cli.ArgumentParser(prog="python -m tools.candump", description=__doc__.split("\n\n")[0])
     ap.add_argument("log", help="MCAP log written by this project (complete or truncated)")
     ap.add_argument("-o", "--output", help="output .log file (default: stdout)")
     ap.add_argument("--topic", action="append", dest="topics",
@@ -107,13 +107,13 @@ def main(argv: list[str] | None = None) -> int:
         n = export_candump(a.log, a.output if a.output else sys.stdout, topics, channel=a.channel,
                            time_source=a.time, direction=a.direction, report=rep)
     except (LogError, ValueError, OSError) as e:
-        print(f"mrd.candump: {e}", file=sys.stderr)
+        print(f"tools.candump: {e}", file=sys.stderr)
         return 2
     where = a.output or "stdout"
     note = f"; log truncated ({rep.error}), exported up to the cut" if rep.truncated else ""
-    print(f"mrd.candump: {n} frames from {a.log} to {where}{note}", file=sys.stderr)
+    print(f"tools.candump: {n} frames from {a.log} to {where}{note}", file=sys.stderr)
     if rep.damaged:
-        print(f"mrd.candump: error: {a.log} is damaged: {rep.damage_text()}; every readable frame around "
+        print(f"tools.candump: error: {a.log} is damaged: {rep.damage_text()}; every readable frame around "
               "the damage was exported", file=sys.stderr)
         return cli.EXIT_USAGE
     return 0

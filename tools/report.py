@@ -29,7 +29,7 @@ import numpy as np
 
 from mrd import cli
 from mrd.params import CONTROL_PERIOD_S, G_MPS2, PAPER, QuarterCarParams, with_overrides
-from mrd.sim import Series, metrics
+from tools.sim import Series, metrics
 
 PLANT_LOG = "plant.mcap"
 CONTROLLER_LOG = "controller.mcap"
@@ -110,7 +110,7 @@ class RunData:
         return bool(np.any(np.abs(th - th[0]) > 1e-9 * (1.0 + np.abs(th[0]))))
 
     def series(self) -> Series:
-        """The same run as an `mrd.sim.Series` (f_d_n is the true damper force, current the applied one)."""
+        """The same run as an `tools.sim.Series` (f_d_n is the true damper force, current the applied one)."""
         return Series(self.t_s, self.z_s_m, self.ddz_s_mps2, self.z_def_m, self.v_def_mps, self.f_mr_n,
                       self.tyre_load_n, self.z_r_m, self.current_applied_a, self.theta_hat, self.Theta_hat,
                       theta_true=self.theta_true, dz_s_mps=self.dz_s_mps)
@@ -124,13 +124,13 @@ class RunData:
         return cls(controller, np.arange(n), *(np.asarray(a, float) for a in (
             s.t_s, s.z_s_m, s.ddz_s_mps2, s.z_def_m, s.v_def_mps, s.f_d_n, s.tyre_load_n, s.z_r_m, s.current_a)),
             cmd, np.asarray(s.theta, float), np.asarray(s.Theta, float), steps=n,
-            controller_summary=controller_summary, plant_summary=plant_summary, source="mrd.sim",
+            controller_summary=controller_summary, plant_summary=plant_summary, source="tools.sim",
             dz_s_mps=None if s.dz_s_mps is None else np.asarray(s.dz_s_mps, float),
             theta_true=None if s.theta_true is None else np.asarray(s.theta_true, float))
 
     @classmethod
     def from_sim(cls, result) -> "RunData":
-        """RunData from an `mrd.sim.SimResult`: the offline run laid out as a rig run would be.
+        """RunData from an `tools.sim.SimResult`: the offline run laid out as a rig run would be.
 
         Summaries are absent (no bus, no timing); the commanded current is the one the core sent.
         """
@@ -328,7 +328,7 @@ def latency_percentiles_us(latency_ns: np.ndarray) -> dict[str, float | None]:
 
 
 def run_metrics(run: RunData, params: QuarterCarParams = PAPER) -> dict:
-    """The keys of `mrd.sim.metrics` (computed by it) plus, from the summaries:
+    """The keys of `tools.sim.metrics` (computed by it) plus, from the summaries:
 
     latency_us: controller sample-complete -> command-sent {p50_us, p99_us, p999_us, max_us} (from the
         logged step timing when the summary is absent); round_trip_us: the plant's sample -> command round
@@ -450,7 +450,7 @@ def format_table(results: dict[str, dict], params: QuarterCarParams = PAPER) -> 
 def format_regulation_table(results: dict[str, dict]) -> str:
     """What the law regulates and what adaptation buys, one row per controller: RMS s1 (m/s), RMS and peak
     |z_s| (m), max tyre-load and travel ratios, and the damper estimate's tracking of the (possibly
-    drifting) truth after `mrd.sim.TRACK_AFTER_S`: max error (%) and lag (s) for y_I and c0."""
+    drifting) truth after `tools.sim.TRACK_AFTER_S`: max error (%) and lag (s) for y_I and c0."""
     cols = (("controller", 11), ("RMS s1", 8), ("RMS z_s", 8), ("peak z_s", 8), ("tyre", 6), ("travel", 6),
             ("y_I max%", 8), ("y_I lag", 7), ("c0 max%", 8), ("c0 lag", 7))
     units = ("", "m/s", "m", "m", "ratio", "ratio", "after", "s", "after", "s")
@@ -525,8 +525,8 @@ def case1_motion(n: int = 629) -> tuple[np.ndarray, np.ndarray]:
 
 
 def model_force_n(params: QuarterCarParams, current_a: float, z: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """The hyperbolic model force (N) along a motion, evaluated by `plant_emulator.plant.damper_force`."""
-    from plant_emulator.plant import damper_force
+    """The hyperbolic model force (N) along a motion, evaluated by `cores.plant.damper_force`."""
+    from cores.plant import damper_force
 
     return np.array([damper_force(params, current_a, float(zi), float(vi)) for zi, vi in zip(z, v)])
 
@@ -898,23 +898,23 @@ def write_report(run_dir: Path, results: dict[str, dict], runs: dict[str, RunDat
 # ------------------------------------------------------------------------------------------------ cli
 
 def main(argv: list[str] | None = None) -> int:
-    """python -m mrd.report logs/<run-id>: reload a rig run folder, print the table, rewrite report.html."""
-    p = cli.ArgumentParser(prog="python -m mrd.report", description="Rebuild the rig report of a run folder.")
+    """python -m tools.report logs/<run-id>: reload a rig run folder, print the table, rewrite report.html."""
+    p = cli.ArgumentParser(prog="python -m tools.report", description="Rebuild the rig report of a run folder.")
     p.add_argument("run_dir", help="logs/<run-id> folder with one subfolder per controller run")
     p.add_argument("--scenario", default=None, help="scenario name for the report (default: the folder name)")
     args = p.parse_args(argv)
     run_dir = Path(args.run_dir)
     if not run_dir.is_dir():
-        print(f"mrd.report: error: {run_dir} is not a folder", file=sys.stderr)
+        print(f"tools.report: error: {run_dir} is not a folder", file=sys.stderr)
         return 2
     runs = load_runs(run_dir)
     if not runs:
-        print(f"mrd.report: error: no controller run folders in {run_dir}", file=sys.stderr)
+        print(f"tools.report: error: no controller run folders in {run_dir}", file=sys.stderr)
         return 2
     results = {n: run_metrics(r) for n, r in runs.items()}
     for n, r in runs.items():
         for m in r.missing:
-            print(f"mrd.report: {n}: {m}", file=sys.stderr)
+            print(f"tools.report: {n}: {m}", file=sys.stderr)
     print(format_table(results))
     print(format_regulation_table(results))
     print(f"report: {write_report(run_dir, results, runs, args.scenario or run_dir.name)}")

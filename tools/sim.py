@@ -5,7 +5,7 @@ plant.advance(command). With `quantize` the samples go through the wire codec (e
 command sequence equals what a lockstep run over a bus computes for the same scenario.
 
 `command_delay_s` (`--command-delay-ms`) makes the command answering sample k take effect at
-t_k + delay instead of t_k (`plant_emulator.actuation.CommandSchedule`, the period's integration split at
+t_k + delay instead of t_k (`cores.actuation.CommandSchedule`, the period's integration split at
 that instant), which is what the plant does in lockstep with `run.command_delay_ms`: 0 is the ideal,
 and lockstep equals this for every delay.
 """
@@ -21,14 +21,16 @@ from typing import Callable
 
 import numpy as np
 
-from mrd import cli, runs
+from mrd import cli
+
+from daemon_shell import runs
 from mrd.comfort import RIDE_KEYS, ride_metrics
 from mrd.config import ConfigError
 from mrd.params import CONTROL_PERIOD_S, G_MPS2, QuarterCarParams
-from plant_emulator.actuation import CommandSchedule
-from plant_emulator.scenarios import Scenario, ScenarioError, load_scenario
+from cores.actuation import CommandSchedule
+from cores.scenarios import Scenario, ScenarioError, load_scenario
 from service.config import core_config
-from service.core import CONTROLLERS, ControllerCore, CoreConfig
+from cores.controller import CONTROLLERS, ControllerCore, CoreConfig
 
 
 # mrd-sim keeps every period's row in memory (~130 bytes): 600 s is about 80 MB; longer runs belong on
@@ -51,7 +53,7 @@ class Series:
     current_a: np.ndarray
     theta: np.ndarray         # (n, 3)
     Theta: np.ndarray         # (n, 4), nan for baselines
-    force_demand_n: np.ndarray | None = None   # F* of force laws (service.baselines), else None
+    force_demand_n: np.ndarray | None = None   # F* of force laws (cores.baselines), else None
     theta_true: np.ndarray | None = None   # (n, 3) true [y_I, c0, k0] at each sample (they may drift)
     dz_s_mps: np.ndarray | None = None     # body velocity (for s1)
 

@@ -2,7 +2,7 @@
 
 This is what the daemon calls at 1 kHz, what `mrd-sim` calls directly and what `mrd-replay` re-runs.
 A step consumes one validated measurement (an object with the fields of `mrd.wire.codec.Sample` /
-`plant_emulator.plant.Measurement`: z_def_m, v_def_mps, f_d_n, z_s_m, dz_s_mps, i_meas_a) and returns a
+`cores.plant.Measurement`: z_def_m, v_def_mps, f_d_n, z_s_m, dz_s_mps, i_meas_a) and returns a
 `StepResult`.
 
 Time base: `dt_s` is the time since the previous sample the core stepped (1 ms nominal; a multiple of it
@@ -20,11 +20,11 @@ Controllers (`CONTROLLERS`):
 - frozen: the paper's law with adaptation off, Theta_hat held at Theta_hat(0): the baseline that shows
   what adaptation buys.
 - gradient (kappa = 0, gradient estimator), passive (fixed current), skyhook (on-off), and the classic
-  baselines of `service.baselines`.
+  baselines of `cores.baselines`.
 An optional square-wave current dither (`dither_a`, `dither_hz`) is added to any controller's command
 (before saturation) to excite the estimator.
 
-Reproducibility: IEEE-754 arithmetic, `math.sqrt`/`math.floor` and `service.detmath` only.
+Reproducibility: IEEE-754 arithmetic, `math.sqrt`/`math.floor` and `cores.detmath` only.
 """
 from __future__ import annotations
 
@@ -32,12 +32,12 @@ import math
 from dataclasses import dataclass, field, replace
 from typing import NamedTuple
 
-from service import baselines
-from service.baselines import BaselineConfig
+from cores import baselines
+from cores.baselines import BaselineConfig
 from mrd.params import PAPER
-from service.control_law import AdaptiveConfig, AdaptiveLaw, PassiveLaw, SkyhookLaw
-from service.estimator import DamperEstimator, EstimatorConfig
-from service.regressor import hyperbolic
+from cores.control_law import AdaptiveConfig, AdaptiveLaw, PassiveLaw, SkyhookLaw
+from cores.estimator import DamperEstimator, EstimatorConfig
+from cores.regressor import hyperbolic
 
 CONTROLLERS = ("adaptive", "adaptive-ce", "frozen", "gradient", "passive", "skyhook", *baselines.LAWS)
 COUNTER_MODULUS = 16                     # the wire's 4-bit alive counter

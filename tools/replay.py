@@ -359,7 +359,7 @@ def replay(path: str | Path, overrides: Iterable[str] = (), comparator: Comparat
 
     from mrd.mcaplog import LogError, LogReadReport, iter_messages
     from service.config import core_config
-    from service.core import ControllerCore
+    from cores.controller import ControllerCore
     from service.daemon import step_record
 
     path = Path(path)
@@ -687,7 +687,7 @@ def _main(argv: list[str]) -> int:
     out = (lambda *a: None) if args.quiet else print  # noqa: E731
     if not args.log.exists():
         raise cli.InputError(f"{args.log} does not exist")
-    from mrd.runs import check_output_file
+    from daemon_shell.runs import check_output_file
     check_output_file(str(args.summary_json) if args.summary_json else None, "--summary-json")
     check_output_file(str(args.out) if args.out else None, "--out")
 

@@ -9,7 +9,7 @@ The format is OUT's extension:
 | `.blf` | Vector Binary Logging Format | python-can `BLFWriter` | CANalyzer/CANoe, python-can |
 | `.asc` | Vector ASCII log | python-can `ASCWriter` | CANalyzer/CANoe, python-can |
 | `.mf4` | ASAM MDF 4.10, raw frames **and** DBC-decoded signals | asammdf | CANape, INCA, asammdf GUI, python-can `MF4Reader` |
-| `.log` | candump -L (with R/T direction) | `mrd.candump` | can-utils canplayer, python-can |
+| `.log` | candump -L (with R/T direction) | `tools.candump` | can-utils canplayer, python-can |
 
 Frames come in log time order, each with its own timestamp (`timestamp_s`) and direction (`/can/rx`
 received, `/can/tx` sent by the logging process). BLF and ASC number their channels: a frame logged
@@ -40,9 +40,9 @@ from typing import Iterable, Iterator
 
 import can
 
-from . import cli, logschemas
-from .canio import MCAPReader
-from .mcaplog import LogError, LogReadReport, read_attachments
+from mrd import cli, logschemas
+from mrd.canio import MCAPReader
+from mrd.mcaplog import LogError, LogReadReport, read_attachments
 
 PROG = "mrd-export"
 FORMATS = {".blf": "Vector BLF", ".asc": "Vector ASC", ".mf4": "ASAM MDF4 with DBC signals",
@@ -74,7 +74,7 @@ def dbc_text_of(log: str | os.PathLike, dbc: str | os.PathLike | None = None) ->
     for att in read_attachments(log):
         if att.name.endswith(".dbc"):
             return att.data.decode(), f"{att.name} attached to {log}"
-    from .wire.codec import default_dbc_path
+    from mrd.wire.codec import default_dbc_path
     p = default_dbc_path()
     return p.read_text(), str(p)
 
@@ -108,7 +108,7 @@ def export(log: str | os.PathLike, out: str | os.PathLike, *, dbc: str | os.Path
     existed = out.exists()
     try:
         if ext == ".log":
-            from . import candump
+            from tools import candump
             res.frames = candump.export_candump(log, out, topics, direction=True, report=res.report)
         elif ext == ".mf4":
             _export_mf4(log, out, topics, dbc, res)
@@ -142,7 +142,7 @@ def _export_mf4(log: str | os.PathLike, out: Path, topics: list[str], dbc: str |
     from asammdf.blocks.v4_constants import BUS_TYPE_CAN, SOURCE_BUS
     from can.io.mf4 import ERR_DTYPE, RTR_DTYPE, STD_DTYPE
 
-    from .wire.codec import Codec
+    from mrd.wire.codec import Codec
 
     text, dbc_from = dbc_text_of(log, dbc)
     with tempfile.TemporaryDirectory(prefix="mrd-export-") as tmp:
