@@ -88,7 +88,7 @@ def main() -> None:
         print(f"  {label:<27} {m['rms_s1_mps']:.4f}  {m['rms_body_displacement_m']:.4f}   {m['peak_body_displacement_m']:.4f}  "
               f"{m['max_tyre_load_ratio']:.3f}  {m['max_travel_ratio']:.3f}  {tk['max_err_pct']['y_I']:7.2f}  {lag('y_I')}"
               f"  {tk['max_err_pct']['c0']:7.2f}  {lag('c0')}")
-    print("Adaptive against frozen (Theta_hat held at Theta_hat(0)): RMS s1 (m/s)")
+    print("Adaptive against frozen (W_hat held at W_hat(0)): RMS s1 (m/s)")
     print("  scenario   Gamma1 scale   adaptive   frozen    adaptive better by")
     out["vs_frozen"] = {}
     g = AdaptiveConfig().gamma1

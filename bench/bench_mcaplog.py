@@ -51,7 +51,7 @@ def messages(k: int, t_ns: int):
     sample = {"counter": k & 0xF, "z_def_m": 0.01 + x, "v_def_mps": 0.123456 - x, "f_d_n": 812.25 + 10 * x,
               "z_s_m": 0.004 * x, "dz_s_mps": 0.02 + x, "i_meas_a": 1.234}
     step = {"step": k, "counter": k & 0xF, "s1": 0.0512345 + x, "current_cmd_a": 1.5, "current_applied_a": 1.499,
-            "theta_hat": [457.0312 + x, 810.7712, 620.7981], "Theta_hat": [-31.0351, -5.5182 + x, -1.6667, -0.7617],
+            "theta_hat": [457.0312 + x, 810.7712, 620.7981], "W_hat": [-31.0351, -5.5182 + x, -1.6667, -0.7617],
             "excitation": 1.234e-3 + x, "excitation_control": 2.1e-6, "frozen_damper": False,
             "frozen_control": True, "mode": "adaptive", "state": "run",
             "timing": {"t_rx_ns": t_ns, "compute_ns": 41000 + k % 97, "latency_ns": 95000 + k % 89}}

@@ -5,20 +5,20 @@ no clock, no I/O. Units SI. Conventions of SPEC section 4:
 
     s1 = Lambda x1 + x2,   Psi = [z_def, v_def, z_def^3, tanh(c1 v_def + k1 z_def) I_applied]
     I  = (-W1_hat . phi1 - K s1 - Lambda x2) / (W2_hat phi2)                                   (eq. 26)
-    dTheta_hat/dt = Gamma1 s1 Psi - kappa Gamma1 (M1 Theta_hat - N1)                             (eq. 31)
+    dW_hat/dt = Gamma1 s1 Psi - kappa Gamma1 (M1 W_hat - N1)                             (eq. 31)
 
 with M1, N1 from first-order filters of Psi, s1, x2 (eq. 27, 29), all in `cores.regressor` (shared with
 the damper estimator): the eq. 27 filters exact for inputs linear between samples, the eq. 29 target the
 discrete derivative of the filtered s1, y = (s1f[n] - s1f[n-1])/dt - Lambda x2f[n], so that y = W^T Psi_f
 holds (SPEC section 4), M1, N1 exact-ZOH moments over the step's true dt. The kappa M1 term is taken
-implicitly, (Gamma1^-1 + T kappa M1) Theta+ = Gamma1^-1 Theta + T (s1 Psi + kappa N1), stable for any
+implicitly, (Gamma1^-1 + T kappa M1) W+ = Gamma1^-1 W + T (s1 Psi + kappa N1), stable for any
 gain; kappa = 0 is the plain gradient law. The kappa term of a direction whose own rate
 kappa Gamma1_i M1_ii is below `freeze_rate_per_s` is held (its gradient term still acts). `restart` (the
 first sample, or after a gap) starts the filters from the sample and adapts nothing on that step.
-`adapt=False` holds Theta_hat at Theta0 (the `frozen` controller); `Theta_ext` replaces Theta_hat in
+`adapt=False` holds W_hat at W0 (the `frozen` controller); `W_ext` replaces W_hat in
 eq. 26 (the estimator-fed `adaptive-ce`).
 What the paper leaves out and a semi-active damper needs: saturation to [i_min, i_max], a rate limit,
-a no-authority guard, projection of Theta_hat into bounds (W2_hat <= -epsilon always) and a NaN/inf guard
+a no-authority guard, projection of W_hat into bounds (W2_hat <= -epsilon always) and a NaN/inf guard
 that commands the safe current and keeps the last good estimates.
 
 Reproducibility: the step uses only IEEE-754 arithmetic, `math.sqrt` and `cores.detmath` (no libm
@@ -43,7 +43,7 @@ FAULT_NO_AUTHORITY = 1 << 2     # informational: |W2_hat phi2| below threshold, 
 class LawOutput(NamedTuple):
     current_a: float
     s1: float
-    Theta: tuple            # (W1_1, W1_2, W1_3, W2) for the adaptive law, () for baselines
+    W: tuple            # (W1_1, W1_2, W1_3, W2) for the adaptive law, () for baselines
     excitation: float       # slowest rate of the kappa term, 1/s (every `excitation_every` steps); nan for baselines
     faults: int
     frozen: tuple = ()      # per direction: kappa (estimation) term held for lack of excitation
@@ -54,12 +54,12 @@ class AdaptiveConfig:
     K: float = 40.0
     Lambda: float = 5.0
     k_filter_s: float = 0.001
-    l: float = 1.0
+    forget_pole: float = 1.0                    # 1/s, forgetting pole l of M1, N1 (eq. 29)
     kappa: float = 1.0 / 3.0
     gamma1: tuple[float, float, float, float] = (30 * 0.14, 30 * 3.873, 30 * 0.02, 30 * 0.02)
-    Theta0: tuple[float, float, float, float] = (0.0, 0.0, 0.0, -0.5)
-    Theta_min: tuple[float, float, float, float] = (-1e3, -1e3, -1e3, -100.0)
-    Theta_max: tuple[float, float, float, float] = (1e3, 1e3, 1e3, -0.05)
+    W0: tuple[float, float, float, float] = (0.0, 0.0, 0.0, -0.5)
+    W_min: tuple[float, float, float, float] = (-1e3, -1e3, -1e3, -100.0)
+    W_max: tuple[float, float, float, float] = (1e3, 1e3, 1e3, -0.05)
     c1: float = PAPER.damper.c1
     k1: float = PAPER.damper.k1
     i_min_a: float = 0.0
@@ -68,17 +68,17 @@ class AdaptiveConfig:
     authority_min: float = 1e-4                 # |W2_hat phi2| below this: no authority, command i_min
     excitation_every: int = 10                  # steps between evaluations of the logged excitation
     freeze_rate_per_s: float = 1e-3             # kappa term of a direction whose own rate is below this: held
-    adapt: bool = True                          # False: Theta_hat held at Theta0 (the `frozen` baseline)
+    adapt: bool = True                          # False: W_hat held at W0 (the `frozen` baseline)
 
     def __post_init__(self):
-        if self.K <= 0 or self.Lambda <= 0 or self.k_filter_s <= 0 or self.l <= 0 or self.kappa < 0:
+        if self.K <= 0 or self.Lambda <= 0 or self.k_filter_s <= 0 or self.forget_pole <= 0 or self.kappa < 0:
             raise ValueError("K, Lambda, k_filter_s, l must be > 0 and kappa >= 0")
         if any(g <= 0 for g in self.gamma1):
             raise ValueError("gamma1 entries must be > 0")
-        if not self.Theta_max[3] < 0:
-            raise ValueError("Theta_max[3] (upper bound of W2_hat) must be < 0: W2 = -y_I/m_s is negative")
-        if any(lo > hi for lo, hi in zip(self.Theta_min, self.Theta_max)):
-            raise ValueError("Theta_min must be <= Theta_max entry by entry")
+        if not self.W_max[3] < 0:
+            raise ValueError("W_max[3] (upper bound of W2_hat) must be < 0: W2 = -y_I/m_s is negative")
+        if any(lo > hi for lo, hi in zip(self.W_min, self.W_max)):
+            raise ValueError("W_min must be <= W_max entry by entry")
         if not 0 <= self.i_min_a <= self.i_max_a:
             raise ValueError("need 0 <= i_min_a <= i_max_a")
         if self.excitation_every < 1:
@@ -90,7 +90,7 @@ def _clip(v: float, lo: float, hi: float) -> float:
 
 
 class AdaptiveLaw:
-    """The paper's law. `step(..., Theta_ext=W)` uses W instead of its own estimate (certainty
+    """The paper's law. `step(..., W_ext=W)` uses W instead of its own estimate (certainty
     equivalence from the damper estimator, `adaptive-ce`); its filters keep running either way."""
 
     name = "adaptive"
@@ -99,13 +99,13 @@ class AdaptiveLaw:
         self.cfg = cfg
         self._ginv = [1.0 / g for g in cfg.gamma1]
         self._kg = [cfg.kappa * g for g in cfg.gamma1]    # rate gains of the kappa term
-        self._Theta0 = [_clip(v, lo, hi) for v, lo, hi in zip(cfg.Theta0, cfg.Theta_min, cfg.Theta_max)]
+        self._W0 = [_clip(v, lo, hi) for v, lo, hi in zip(cfg.W0, cfg.W_min, cfg.W_max)]
         self.filters = Eq27Filters(cfg.k_filter_s, cfg.Lambda)
-        self._mdecay = ZohDecay(cfg.l)
+        self._mdecay = ZohDecay(cfg.forget_pole)
         self.reset()
 
     def reset(self) -> None:
-        self.Theta = tuple(self._Theta0)
+        self.W = tuple(self._W0)
         self._m1 = (0.0,) * 10       # unique entries of the symmetric M1, row-major upper triangle
         self._n1 = (0.0,) * 4
         self.filters.reset()
@@ -133,9 +133,9 @@ class AdaptiveLaw:
 
     def step(self, dt_s: float, z_s_m: float, dz_s_mps: float, z_def_m: float, v_def_mps: float,
              i_applied_a: float, phi2: float | None = None, restart: bool = False,
-             Theta_ext: tuple | None = None) -> LawOutput:
+             W_ext: tuple | None = None) -> LawOutput:
         """One period, dt_s after the previous sample. `restart`: the first sample after a gap; the filters
-        start from it, M1 and N1 only forget over dt_s and Theta_hat holds for this step."""
+        start from it, M1 and N1 only forget over dt_s and W_hat holds for this step."""
         cfg = self.cfg
         if not math.isfinite(z_s_m + dz_s_mps + z_def_m + v_def_mps + i_applied_a):
             return self._safe(FAULT_NONFINITE_INPUT)
@@ -146,7 +146,7 @@ class AdaptiveLaw:
         q0, q1, q2, q3 = z_def_m, v_def_mps, z_def_m * z_def_m * z_def_m, phi2 * i_applied_a
         am, bm = self._mdecay.at(dt_s)
         filt = self.filters
-        t0, t1, t2, t3 = self.Theta
+        t0, t1, t2, t3 = self.W
         m00, m01, m02, m03, m11, m12, m13, m22, m23, m33 = self._m1
         n0, n1, n2, n3 = self._n1
         u = (s1, dz_s_mps, q0, q1, q2, q3)
@@ -169,19 +169,19 @@ class AdaptiveLaw:
         if new is None or not math.isfinite(new[0] + new[1] + new[2] + new[3] + n0 + n1 + n2 + n3
                                             + m00 + m11 + m22 + m33 + s1f + x2f):
             return self._safe(FAULT_NONFINITE_ESTIMATE)
-        lo, hi = cfg.Theta_min, cfg.Theta_max
+        lo, hi = cfg.W_min, cfg.W_max
         Th = (_clip(new[0], lo[0], hi[0]), _clip(new[1], lo[1], hi[1]), _clip(new[2], lo[2], hi[2]),
               _clip(new[3], lo[3], hi[3]))
-        self.Theta = Th
+        self.W = Th
         self._m1 = (m00, m01, m02, m03, m11, m12, m13, m22, m23, m33)
         self._n1 = (n0, n1, n2, n3)
         filt.commit(s1f, x2f, f, u)
         self._n += 1
         if cfg.excitation_every == 1 or self._n % cfg.excitation_every == 1:
             self.excitation = slowest_rate(self.M1, self._kg, self._w) if cfg.kappa > 0.0 else 0.0
-        if Theta_ext is not None:
-            Th = (_clip(Theta_ext[0], lo[0], hi[0]), _clip(Theta_ext[1], lo[1], hi[1]),
-                  _clip(Theta_ext[2], lo[2], hi[2]), _clip(Theta_ext[3], lo[3], hi[3]))
+        if W_ext is not None:
+            Th = (_clip(W_ext[0], lo[0], hi[0]), _clip(W_ext[1], lo[1], hi[1]),
+                  _clip(W_ext[2], lo[2], hi[2]), _clip(W_ext[3], lo[3], hi[3]))
         # eq. 26 with saturation, rate limit and the no-authority guard
         faults = 0
         den = Th[3] * phi2
@@ -201,7 +201,7 @@ class AdaptiveLaw:
         """eq. 31, implicit in the kappa M1 term; the kappa term acts only on directions whose own rate
         kappa Gamma1_i M1_ii reaches freeze_rate_per_s (the gradient term s1 Psi always acts)."""
         cfg = self.cfg
-        g, (t0, t1, t2, t3), kap = cfg.gamma1, self.Theta, cfg.kappa
+        g, (t0, t1, t2, t3), kap = cfg.gamma1, self.W, cfg.kappa
         if kap > 0.0:
             kg, rmin = self._kg, cfg.freeze_rate_per_s
             fr = (not kg[0] * m00 >= rmin, not kg[1] * m11 >= rmin, not kg[2] * m22 >= rmin, not kg[3] * m33 >= rmin)
@@ -231,7 +231,7 @@ class AdaptiveLaw:
     def _safe(self, fault: int) -> LawOutput:
         """Fault: safe (minimum) current, estimates and filters left at their last good values."""
         self.last_current_a = self.cfg.i_min_a
-        return LawOutput(self.cfg.i_min_a, float("nan"), tuple(self.Theta), self.excitation, fault, self.frozen)
+        return LawOutput(self.cfg.i_min_a, float("nan"), tuple(self.W), self.excitation, fault, self.frozen)
 
 
 class PassiveLaw:
@@ -246,7 +246,7 @@ class PassiveLaw:
         pass
 
     def step(self, dt_s, z_s_m, dz_s_mps, z_def_m, v_def_mps, i_applied_a, phi2=None, restart=False,
-             Theta_ext=None) -> LawOutput:
+             W_ext=None) -> LawOutput:
         return LawOutput(self.current_a, self.Lambda * z_s_m + dz_s_mps, (), float("nan"), 0)
 
 
@@ -262,7 +262,7 @@ class SkyhookLaw:
         pass
 
     def step(self, dt_s, z_s_m, dz_s_mps, z_def_m, v_def_mps, i_applied_a, phi2=None, restart=False,
-             Theta_ext=None) -> LawOutput:
+             W_ext=None) -> LawOutput:
         if not (math.isfinite(dz_s_mps) and math.isfinite(v_def_mps)):
             return LawOutput(self.i_min_a, float("nan"), (), float("nan"), FAULT_NONFINITE_INPUT)
         i = self.i_max_a if dz_s_mps * v_def_mps > 0.0 else self.i_min_a

@@ -17,7 +17,7 @@ Controllers (`CONTROLLERS`):
   from the estimator's k0, c0 and y_I each step (W1_1 = -(k_s + k0)/m_s, W1_2 = -(b_e + c0)/m_s,
   W1_3 = -k_sn/m_s, W2 = -y_I/m_s with the known body constants `body`); the estimator starts from
   the nominal damper (`ce_theta0`).
-- frozen: the paper's law with adaptation off, Theta_hat held at Theta_hat(0): the baseline that shows
+- frozen: the paper's law with adaptation off, W_hat held at W_hat(0): the baseline that shows
   what adaptation buys.
 - gradient (kappa = 0, gradient estimator), passive (fixed current), skyhook (on-off), and the classic
   baselines of `cores.baselines`.
@@ -47,7 +47,7 @@ class StepResult(NamedTuple):
     current_a: float
     s1: float
     theta: tuple[float, float, float]   # damper estimate [y_I, c0, k0]
-    Theta: tuple                        # control estimate [W1_1, W1_2, W1_3, W2] used by eq. 26, () for baselines
+    W: tuple                        # control estimate [W1_1, W1_2, W1_3, W2] used by eq. 26, () for baselines
     excitation: float                   # damper estimator: slowest rate of its adapting directions, 1/s
     excitation_control: float           # adaptive law: slowest rate of its kappa term, 1/s (nan for baselines)
     frozen: bool                        # some damper direction is held (low excitation)
@@ -112,7 +112,7 @@ class ControllerCore:
             if cfg.baselines.inverse == "estimated":
                 est = replace(est, theta0=cfg.ce_theta0)     # the estimated inverse starts from the nominal damper
         self._hand_over_estimate = getattr(self.law, "use_estimate", None)
-        # the paper's law takes the shared hyperbolic term, the restart flag and an external Theta
+        # the paper's law takes the shared hyperbolic term, the restart flag and an external W
         self._paper_law = isinstance(self.law, AdaptiveLaw)
         self.estimator = DamperEstimator(est)
         b = cfg.body
@@ -164,7 +164,7 @@ class ControllerCore:
             self._hand_over_estimate(theta)           # force laws: the inverse may use the online estimate
         if self._paper_law:
             out = self.law.step(dt_s, m.z_s_m, m.dz_s_mps, z, v, i_app,
-                                phi2=phi2 if self._shared else None, restart=restart, Theta_ext=W)
+                                phi2=phi2 if self._shared else None, restart=restart, W_ext=W)
         else:
             out = self.law.step(dt_s, m.z_s_m, m.dz_s_mps, z, v, i_app)
         i_cmd = out.current_a
@@ -175,7 +175,7 @@ class ControllerCore:
             lo, hi = cfg.adaptive.i_min_a, cfg.adaptive.i_max_a
             i_cmd = lo if i_cmd < lo else (hi if i_cmd > hi else i_cmd)
         self.last_command_a = i_cmd
-        return StepResult(i_cmd, out.s1, theta, out.Theta, exc, out.excitation, any_frozen, out.faults, fr,
+        return StepResult(i_cmd, out.s1, theta, out.W, exc, out.excitation, any_frozen, out.faults, fr,
                           tuple(getattr(out, "frozen", ())))
 
 

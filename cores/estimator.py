@@ -35,7 +35,7 @@ LAWS = ("filtered", "gradient")
 class EstimatorConfig:
     c1: float = PAPER.damper.c1
     k1: float = PAPER.damper.k1
-    l: float = 1.0                                          # 1/s, filter pole
+    forget_pole: float = 1.0                                # 1/s, forgetting pole l of M, N (eq. 12)
     gamma: tuple[float, float, float] = (30 * 0.065, 30 * 0.53, 30 * 6.4)
     theta0: tuple[float, float, float] = (0.0, 0.0, 0.001)
     law: str = "filtered"
@@ -48,7 +48,7 @@ class EstimatorConfig:
     def __post_init__(self):
         if self.law not in LAWS:
             raise ValueError(f"estimator law must be one of {LAWS}, not {self.law!r}")
-        if self.l <= 0 or any(g <= 0 for g in self.gamma):
+        if self.forget_pole <= 0 or any(g <= 0 for g in self.gamma):
             raise ValueError("estimator l and gamma must be > 0")
         if self.excitation_every < 1:
             raise ValueError("estimator excitation_every must be >= 1")
@@ -64,7 +64,7 @@ class DamperEstimator:
     def __init__(self, cfg: EstimatorConfig = EstimatorConfig()):
         self.cfg = cfg
         self._ginv = [1.0 / g for g in cfg.gamma]
-        self._decay = ZohDecay(cfg.l)
+        self._decay = ZohDecay(cfg.forget_pole)
         self.reset()
 
     def reset(self) -> None:

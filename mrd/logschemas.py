@@ -112,7 +112,7 @@ STEP = _schema(
         "current_cmd_a": _num("commanded coil current after saturation and rate limit, A"),
         "current_applied_a": _num("applied/measured coil current used in the regressors, A"),
         "theta_hat": _vec(3, "damper estimate [y_I N/A, c0 Ns/m, k0 N/m]"),
-        "Theta_hat": _vec(4, "control estimate [W1_1, W1_2, W1_3, W2]"),
+        "W_hat": _vec(4, "control estimate [W1_1, W1_2, W1_3, W2]"),
         "excitation": _num("damper estimator: slowest adaptation rate of its adapting directions, "
                            "lambda_min(Gamma^1/2 M Gamma^1/2), 1/s"),
         "excitation_control": _num("control law: slowest rate of its kappa term, 1/s"),
@@ -133,7 +133,7 @@ STEP = _schema(
             "additionalProperties": True,
         },
     },
-    ["step", "counter", "s1", "current_cmd_a", "current_applied_a", "theta_hat", "Theta_hat",
+    ["step", "counter", "s1", "current_cmd_a", "current_applied_a", "theta_hat", "W_hat",
      "excitation", "excitation_control", "frozen_damper", "frozen_control", "mode", "state"],
 )
 
@@ -292,3 +292,17 @@ def frame_to_dict(msg) -> dict[str, Any]:
         if msg.error_state_indicator:
             d["error_state_indicator"] = True
     return d
+
+
+# Step-record fields renamed since logs were first written: old name -> new name. Readers of
+# /controller/step (replay, report) pass records through migrate_step so that older logs still read
+# (tests/golden/*.mcap carry the old names: the golden replay exercises this).
+RENAMED_STEP_FIELDS = {"Theta_hat": "W_hat"}   # the control estimate: W (paper's W1, W2), was Theta
+
+
+def migrate_step(rec: dict) -> dict:
+    """`rec` with renamed fields under their current names (in place; cheap when nothing is renamed)."""
+    for old, new in RENAMED_STEP_FIELDS.items():
+        if old in rec:
+            rec[new] = rec.pop(old)
+    return rec

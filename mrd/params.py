@@ -39,7 +39,7 @@ class QuarterCarParams:
     damper: DamperParams = DamperParams()
 
     def control_truth(self) -> tuple[float, float, float, float]:
-        """True Theta = [W1_1, W1_2, W1_3, W2] of the control law (SPEC section 4)."""
+        """True W = [W1_1, W1_2, W1_3, W2] of the control law (SPEC section 4)."""
         d = self.damper
         return (
             -(self.k_s + d.k0) / self.m_s,

@@ -35,8 +35,8 @@ THETA_NAMES = ("y_I", "c0", "k0")
 
 PARAMS = [
     Param("controller.law", str, "adaptive", "", "control law: adaptive (paper, kappa > 0), adaptive-ce (the paper's "
-          "law fed by the damper estimator: certainty equivalence), frozen (the paper's law with Theta_hat held at "
-          "Theta_hat(0)), gradient (kappa = 0 and the gradient estimator), passive (fixed current), skyhook (on-off), "
+          "law fed by the damper estimator: certainty equivalence), frozen (the paper's law with W_hat held at "
+          "W_hat(0)), gradient (kappa = 0 and the gradient estimator), passive (fixed current), skyhook (on-off), "
           "or a baseline of cores/baselines.py: skyhook-continuous, groundhook, hybrid, add, sh-add, lqr",
           choices=CONTROLLERS),
     Param("controller.dither_a", float, _C.dither_a, "A", "amplitude of a square-wave current dither added to the "
@@ -51,14 +51,14 @@ PARAMS = [
     Param("adaptive.K", float, _A.K, "1/s", "feedback gain K of eq. 26", min=1e-6, max=1e6),
     Param("adaptive.Lambda", float, _A.Lambda, "1/s", "sliding-surface slope Lambda, s1 = Lambda z_s + dz_s", min=1e-6, max=1e6),
     Param("adaptive.k_filter_s", float, _A.k_filter_s, "s", "time constant k of the eq. 27 filters", min=1e-6, max=10.0),
-    Param("adaptive.l", float, _A.l, "1/s", "forgetting pole l of M1, N1 (eq. 29)", min=1e-6, max=1e4),
+    Param("adaptive.l", float, _A.forget_pole, "1/s", "forgetting pole l of M1, N1 (eq. 29)", min=1e-6, max=1e4),
     Param("adaptive.kappa", float, _A.kappa, "", "weight kappa of the estimation-error term (eq. 31); 0 = gradient law",
           min=0.0, max=1e4),
     *_vec("adaptive.gamma", W_NAMES, _A.gamma1, "", "adaptation gain Gamma1 diagonal", min=1e-12, max=1e12),
-    *_vec("adaptive.theta0", W_NAMES, _A.Theta0, "", "initial estimate Theta_hat(0)", min=-1e6, max=1e6),
-    *_vec("adaptive.min", W_NAMES, _A.Theta_min, "", "projection lower bound", min=-1e9, max=1e9),
-    *_vec("adaptive.max", W_NAMES[:3], _A.Theta_max[:3], "", "projection upper bound", min=-1e9, max=1e9),
-    Param("adaptive.max_w2", float, _A.Theta_max[3], "m/(s^2 A)", "upper bound of W2_hat (-epsilon): W2 = -y_I/m_s < 0",
+    *_vec("adaptive.theta0", W_NAMES, _A.W0, "", "initial estimate W_hat(0)", min=-1e6, max=1e6),
+    *_vec("adaptive.min", W_NAMES, _A.W_min, "", "projection lower bound", min=-1e9, max=1e9),
+    *_vec("adaptive.max", W_NAMES[:3], _A.W_max[:3], "", "projection upper bound", min=-1e9, max=1e9),
+    Param("adaptive.max_w2", float, _A.W_max[3], "m/(s^2 A)", "upper bound of W2_hat (-epsilon): W2 = -y_I/m_s < 0",
           min=-1e6, max=-1e-9),
     Param("adaptive.authority_min", float, _A.authority_min, "", "below |W2_hat phi2| the damper has no authority: "
           "command the minimum", min=0.0, max=1e3),
@@ -83,7 +83,7 @@ PARAMS = [
     # estimator, SPEC section 3
     Param("estimator.law", str, _E.law, "", "damper estimator: filtered (paper eq. 12-14) or gradient",
           choices=("filtered", "gradient")),
-    Param("estimator.l", float, _E.l, "1/s", "forgetting pole l of M, N (eq. 12)", min=1e-6, max=1e4),
+    Param("estimator.l", float, _E.forget_pole, "1/s", "forgetting pole l of M, N (eq. 12)", min=1e-6, max=1e4),
     *_vec("estimator.gamma", THETA_NAMES, _E.gamma, "", "adaptation gain Gamma diagonal", min=1e-12, max=1e12),
     *_vec("estimator.theta0", THETA_NAMES, _E.theta0, "", "initial estimate theta_hat(0)", min=-1e9, max=1e9),
     *_vec("estimator.min", THETA_NAMES, _E.theta_min, "", "projection lower bound", min=-1e9, max=1e9),
@@ -169,14 +169,14 @@ def core_config(cfg: Config) -> CoreConfig:
     """The pure core's configuration from a loaded controller Config. Raises ValueError (bad combination)."""
     g = lambda prefix, names: tuple(cfg[f"{prefix}_{n}"] for n in names)  # noqa: E731
     adaptive = AdaptiveConfig(
-        K=cfg["adaptive.K"], Lambda=cfg["adaptive.Lambda"], k_filter_s=cfg["adaptive.k_filter_s"], l=cfg["adaptive.l"],
-        kappa=cfg["adaptive.kappa"], gamma1=g("adaptive.gamma", W_NAMES), Theta0=g("adaptive.theta0", W_NAMES),
-        Theta_min=g("adaptive.min", W_NAMES), Theta_max=g("adaptive.max", W_NAMES[:3]) + (cfg["adaptive.max_w2"],),
+        K=cfg["adaptive.K"], Lambda=cfg["adaptive.Lambda"], k_filter_s=cfg["adaptive.k_filter_s"], forget_pole=cfg["adaptive.l"],
+        kappa=cfg["adaptive.kappa"], gamma1=g("adaptive.gamma", W_NAMES), W0=g("adaptive.theta0", W_NAMES),
+        W_min=g("adaptive.min", W_NAMES), W_max=g("adaptive.max", W_NAMES[:3]) + (cfg["adaptive.max_w2"],),
         c1=cfg["model.c1"], k1=cfg["model.k1"], i_min_a=cfg["limits.i_min_a"], i_max_a=cfg["limits.i_max_a"],
         rate_limit_a_per_s=cfg["limits.rate_a_per_s"], authority_min=cfg["adaptive.authority_min"],
         excitation_every=cfg["adaptive.excitation_every"], freeze_rate_per_s=cfg["adaptive.freeze_rate_per_s"])
     estimator = EstimatorConfig(
-        c1=cfg["model.c1"], k1=cfg["model.k1"], l=cfg["estimator.l"], gamma=g("estimator.gamma", THETA_NAMES),
+        c1=cfg["model.c1"], k1=cfg["model.k1"], forget_pole=cfg["estimator.l"], gamma=g("estimator.gamma", THETA_NAMES),
         theta0=g("estimator.theta0", THETA_NAMES), law=cfg["estimator.law"], freeze_rate_per_s=cfg["estimator.freeze_rate_per_s"],
         excitation_every=cfg["estimator.excitation_every"], adapt=cfg["estimator.adapt"],
         theta_min=g("estimator.min", THETA_NAMES), theta_max=g("estimator.max", THETA_NAMES))

@@ -80,7 +80,7 @@ def step_record(step: int, s, r, mode: str, timing: dict | None = None) -> dict:
     """
     d = {"step": step, "counter": s.counter, "s1": r.s1, "current_cmd_a": r.current_a,
          "current_applied_a": s.i_meas_a, "theta_hat": list(r.theta),
-         "Theta_hat": list(r.Theta) if r.Theta else [math.nan] * 4,
+         "W_hat": list(r.W) if r.W else [math.nan] * 4,
          "excitation": r.excitation, "excitation_control": r.excitation_control,
          "frozen_damper": list(r.frozen_damper), "frozen_control": list(r.frozen_control), "faults": r.faults,
          "mode": mode, "state": "running"}
@@ -511,16 +511,16 @@ class ControllerDaemon:
 
         faults = self.faults_now()
         r = self.last_result
-        # before the first sample the initial estimates; baseline laws have no Theta_hat: 0 on the wire
+        # before the first sample the initial estimates; baseline laws have no W_hat: 0 on the wire
         # (receivers reject non-finite status values, so NaN is never sent)
         if r is None:
             law, est = self.core.law, self.core.estimator
-            theta, Theta, exc = tuple(est.theta), tuple(getattr(law, "Theta", ())), 0.0
+            theta, W, exc = tuple(est.theta), tuple(getattr(law, "W", ())), 0.0
         else:
-            theta, Theta, exc = r.theta, r.Theta, r.excitation
+            theta, W, exc = r.theta, r.W, r.excitation
         fin = lambda v: v if math.isfinite(v) else 0.0  # noqa: E731
         tn = self.timing_now
-        st = Status(int(self.state), faults, fin(exc), tuple(fin(v) for v in Theta) if Theta else (0.0,) * 4,
+        st = Status(int(self.state), faults, fin(exc), tuple(fin(v) for v in W) if W else (0.0,) * 4,
                     tuple(fin(v) for v in theta), tn["latency_p99_us"] or 0.0, tn["compute_p99_us"] or 0.0,
                     float(self.counters.overruns))
         fid, data = self.codec.encode_status(st)
@@ -614,7 +614,7 @@ class ControllerDaemon:
                 "rejections": self.rejection_counts(), "phase_errors": dict(self.phase_errors),
                 "fatal": self.fatal, "log": self.log_state(),
                 "final_estimates": {"theta_hat": list(self.last_result.theta) if self.last_result else None,
-                                    "Theta_hat": list(self.last_result.Theta) if self.last_result else None}}
+                                    "W_hat": list(self.last_result.W) if self.last_result else None}}
 
     # ---------------------------------------------------------------- run
     def run(self, should_stop, take_rotate=lambda: False, max_samples: int | None = None) -> dict:

@@ -125,16 +125,16 @@ def test_a_gap_longer_than_the_limit_restarts_the_filters_and_holds_the_estimate
     for _ in range(20):                      # 20 ms without a stepped sample
         plant.advance(T, core.last_command_a)
     law, est = core.law, core.estimator
-    Theta, theta, m1 = law.Theta, est.theta, law.M1[0][0]
+    W, theta, m1 = law.W, est.theta, law.M1[0][0]
     m = plant.measure()
     r = core.step(21 * T, m)                 # 21 ms > 5 ms: restart
     s1 = 5.0 * m.z_s_m + m.dz_s_mps
     assert core.restarts == 2                # the very first sample, and this one
     assert law.s1f == s1 and law.x2f == m.dz_s_mps and law.Psif[1] == m.v_def_mps
-    assert r.Theta == Theta and r.theta == theta                   # nothing adapts across the gap
+    assert r.W == W and r.theta == theta                   # nothing adapts across the gap
     assert law.M1[0][0] == pytest.approx(m1 * math.exp(-21 * T))   # moments forget over the true gap
     r = core.step(3 * T, plant.measure())                          # 3 ms < 5 ms: an ordinary step
-    assert core.restarts == 2 and r.Theta != Theta
+    assert core.restarts == 2 and r.W != W
 
 
 # ------------------------------------------------------------------------------------- excitation
@@ -187,7 +187,7 @@ def test_law_freezes_only_its_unexcited_kappa_directions_on_iso_c():
         r = core.step(T, plant.measure())
         plant.advance(T, r.current_a)
     assert r.frozen_control == (True, False, True, False)
-    assert all(a != b for a, b in zip(r.Theta, AdaptiveConfig().Theta0))
+    assert all(a != b for a, b in zip(r.W, AdaptiveConfig().W0))
 
 
 # ------------------------------------------------------------------------------------- controllers
@@ -195,9 +195,9 @@ def test_law_freezes_only_its_unexcited_kappa_directions_on_iso_c():
 def test_frozen_holds_theta0_and_adaptive_ce_uses_the_damper_estimate():
     sc = load_scenario("iso-c", 3.0)
     fr = run(sc, CoreConfig(controller="frozen"))
-    assert np.all(fr.series.Theta == np.array(AdaptiveConfig().Theta0))
+    assert np.all(fr.series.W == np.array(AdaptiveConfig().W0))
     ce = run(sc, CoreConfig(controller="adaptive-ce"))
-    th, Th = ce.series.theta, ce.series.Theta
+    th, Th = ce.series.theta, ce.series.W
     b = PAPER
     np.testing.assert_allclose(Th[:, 3], np.minimum(-th[:, 0] / b.m_s, -0.05), rtol=1e-12)
     np.testing.assert_allclose(Th[:, 1], -(b.b_e + th[:, 1]) / b.m_s, rtol=1e-12)
@@ -233,7 +233,7 @@ def test_without_adaptation_it_misses_by_the_full_drift(drift_runs):
 
 def test_adaptive_beats_frozen_on_rms_s1_on_iso_c_by_2_percent():
     """With the paper's gains the command is saturated (0 or 2 A) about 95 % of the time on random roads,
-    so Theta_hat matters little: the margin is small but it is there, and it is deterministic: iso-c
+    so W_hat matters little: the margin is small but it is there, and it is deterministic: iso-c
     30 s: adaptive 0.0644 m/s, frozen 0.0660 m/s (2.5 %). On the bump there is none (-0.07 %)."""
     sc = load_scenario("iso-c", 30.0)
     a = run(sc, CoreConfig(controller="adaptive")).metrics["rms_s1_mps"]

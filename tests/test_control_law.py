@@ -27,12 +27,12 @@ def test_true_theta_matches_spec():
 @given(st.tuples(big, big, big, st.floats(-10, 10)), st.lists(state, min_size=1, max_size=40),
        st.sampled_from([CFG, GAINS_100X, replace(CFG, kappa=0.0), replace(GAINS_100X, kappa=0.0)]))
 def test_w2_hat_stays_negative_and_no_nan(theta0, states, cfg):
-    law = AdaptiveLaw(replace(cfg, Theta0=theta0))
-    assert law.Theta[3] <= -0.05
+    law = AdaptiveLaw(replace(cfg, W0=theta0))
+    assert law.W[3] <= -0.05
     for zs, dzs, zd, vd, i in states:
         out = law.step(T, zs, dzs, zd, vd, i)
-        assert law.Theta[3] <= cfg.Theta_max[3] < 0
-        assert all(math.isfinite(v) for v in law.Theta)
+        assert law.W[3] <= cfg.W_max[3] < 0
+        assert all(math.isfinite(v) for v in law.W)
         assert math.isfinite(out.current_a) and cfg.i_min_a <= out.current_a <= cfg.i_max_a
 
 
@@ -43,11 +43,11 @@ def test_zero_excitation_and_current_stuck_at_zero(states):
     for zs, dzs, zd, vd, _ in states:
         out = law.step(T, zs, dzs, zd, vd, 0.0)     # coil never conducts: phi2*I = 0 in Psi
         assert math.isfinite(out.current_a)
-        assert all(math.isfinite(v) for v in law.Theta)
+        assert all(math.isfinite(v) for v in law.W)
     law = AdaptiveLaw()
     for _ in range(2000):                            # car at rest: nothing excites the estimates
         out = law.step(T, 0.0, 0.0, 0.0, 0.0, 0.0)
-    assert law.Theta == pytest.approx(CFG.Theta0)
+    assert law.W == pytest.approx(CFG.W0)
     assert out.current_a == 0.0
 
 
@@ -71,38 +71,38 @@ def test_nonfinite_input_gives_safe_current_and_keeps_estimates(bad):
     law = AdaptiveLaw()
     for _ in range(50):
         law.step(T, 0.05, 0.3, 0.02, 0.3, 1.0)
-    before = law.Theta
+    before = law.W
     out = law.step(T, bad, 0.3, 0.02, 0.3, 1.0)
     assert out.faults & FAULT_NONFINITE_INPUT and out.current_a == CFG.i_min_a
-    assert law.Theta == before
+    assert law.W == before
     out = law.step(T, 0.05, 0.3, 0.02, 0.3, 1.0)
     assert out.faults & FAULT_NONFINITE_INPUT == 0 and math.isfinite(out.s1)
 
 
 def test_nonfinite_estimate_is_caught_and_last_good_kept():
     law = AdaptiveLaw(replace(CFG, gamma1=(1e300,) * 4, kappa=0.0,
-                              Theta_min=(-math.inf,) * 3 + (-math.inf,), Theta_max=(math.inf,) * 3 + (-0.05,)))
+                              W_min=(-math.inf,) * 3 + (-math.inf,), W_max=(math.inf,) * 3 + (-0.05,)))
     outs = [law.step(T, 1e3, 1e3, 1e3, 1e3, 2.0) for _ in range(5)]
     assert any(o.faults & FAULT_NONFINITE_ESTIMATE for o in outs)
-    assert all(math.isfinite(v) for v in law.Theta)
+    assert all(math.isfinite(v) for v in law.W)
 
 
 def test_kappa_zero_is_plain_gradient_law():
     law = AdaptiveLaw(replace(CFG, kappa=0.0))
     zs, dzs, zd, vd, i = 0.02, 0.1, 0.01, 0.2, 1.5
     law.step(T, zs, dzs, zd, vd, i)          # the first sample starts the filters; nothing adapts on it
-    th0 = law.Theta
-    assert th0 == pytest.approx(CFG.Theta0)
+    th0 = law.W
+    assert th0 == pytest.approx(CFG.W0)
     law.step(T, zs, dzs, zd, vd, i)
     s1 = CFG.Lambda * zs + dzs
     psi = (zd, vd, zd ** 3, math.tanh(CFG.c1 * vd + CFG.k1 * zd) * i)
     expect = [t + T * g * s1 * p for t, g, p in zip(th0, CFG.gamma1, psi)]
-    assert law.Theta == pytest.approx(expect, rel=1e-12)
+    assert law.W == pytest.approx(expect, rel=1e-12)
 
 
 def test_with_true_theta_the_command_is_the_certainty_equivalent():
     W = PAPER.control_truth()
-    law = AdaptiveLaw(replace(CFG, Theta0=W, gamma1=(1e-12,) * 4))
+    law = AdaptiveLaw(replace(CFG, W0=W, gamma1=(1e-12,) * 4))
     zs, dzs, zd, vd = 0.01, -0.05, 0.005, -0.1
     out = law.step(T, zs, dzs, zd, vd, 0.5)
     phi2 = math.tanh(CFG.c1 * vd + CFG.k1 * zd)
@@ -122,7 +122,7 @@ def test_baselines():
 
 def test_config_rejects_positive_w2_bound():
     with pytest.raises(ValueError, match="W2"):
-        AdaptiveConfig(Theta_max=(1, 1, 1, 0.1))
+        AdaptiveConfig(W_max=(1, 1, 1, 0.1))
 
 
 @pytest.mark.parametrize("name", ["adaptive", "gradient", "passive", "skyhook"])

@@ -195,7 +195,7 @@ def test_foxglove_clients_during_a_lockstep_run(tmp_path):
             assert r["counts"].get(t, 0) >= 50, (name, r["counts"])
         assert not r["bad"]
     step = res["controller"]["samples"]["/controller/step"][0]
-    assert {"s1", "current_cmd_a", "theta_hat", "Theta_hat", "excitation", "state", "timing"} <= set(step)
+    assert {"s1", "current_cmd_a", "theta_hat", "W_hat", "excitation", "state", "timing"} <= set(step)
     # decimated: the plant's log time is sample time, so about 100 messages per second of the run
     n_truth = res["plant"]["counts"]["/plant/truth"]
     assert n_truth <= duration * 100 + 5, n_truth

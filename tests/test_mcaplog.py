@@ -37,7 +37,7 @@ EXAMPLES = {
                            "z_s_m": 0.004, "dz_s_mps": 0.02, "i_meas_a": 1.25},
     "/controller/step": {"step": 1234, "counter": 7, "s1": 0.05, "current_cmd_a": 1.5,
                          "current_applied_a": 1.49, "theta_hat": [457.0, 810.0, 620.0],
-                         "Theta_hat": [-31.0, -5.5, -1.6, -0.76], "excitation": 1e-3,
+                         "W_hat": [-31.0, -5.5, -1.6, -0.76], "excitation": 1e-3,
                          "excitation_control": 2e-6, "frozen_damper": [False, True, False], "frozen_control": [True] * 4,
                          "mode": "adaptive", "state": "run",
                          "timing": {"t_rx_ns": 1700000000123456789, "compute_ns": 41000, "latency_ns": 95000}},

@@ -39,14 +39,14 @@ PLANT_SUMMARY = {
 }
 
 
-def synthetic_run(name: str = "adaptive", n: int = 2001, with_Theta: bool = True) -> report.RunData:
+def synthetic_run(name: str = "adaptive", n: int = 2001, with_W: bool = True) -> report.RunData:
     """2 s at 1 kHz with known extremes: z_s = 0.05 sin(2 pi t), acc = 3 sin(2 pi t), etc."""
     t = np.arange(n) * 1e-3
     w = np.sin(2 * np.pi * t)
     theta = np.tile([400.0, 900.0, 620.79], (n, 1))
-    Theta = np.tile([-30.0, -5.0, -1.5, -0.7], (n, 1)) if with_Theta else np.full((n, 4), np.nan)
+    W = np.tile([-30.0, -5.0, -1.5, -0.7], (n, 1)) if with_W else np.full((n, 4), np.nan)
     return report.RunData(name, np.arange(n), t, 0.05 * w, 3.0 * w, 0.06 * w, 0.4 * np.cos(2 * np.pi * t),
-                          1000 * w, 3237.0 * w, 0.0 * t, np.full(n, 1.0), np.full(n, 1.2), theta, Theta,
+                          1000 * w, 3237.0 * w, 0.0 * t, np.full(n, 1.0), np.full(n, 1.2), theta, W,
                           controller_summary=CONTROLLER_SUMMARY, plant_summary=PLANT_SUMMARY)
 
 
@@ -70,7 +70,7 @@ def test_metrics_of_synthetic_run_have_known_values():
 
 
 def test_metrics_without_summaries_fall_back_to_logged_latency_and_none():
-    r = synthetic_run(with_Theta=False)
+    r = synthetic_run(with_W=False)
     r.controller_summary = r.plant_summary = None
     r.latency_ns = np.array([100e3, 200e3, np.nan, 300e3])
     m = report.run_metrics(r)
@@ -83,7 +83,7 @@ def test_metrics_without_summaries_fall_back_to_logged_latency_and_none():
 def test_metrics_of_a_run_without_plant_data_are_nan_not_an_error():
     r = synthetic_run()
     empty = report.RunData("adaptive", *(np.empty(0),) * 11, np.empty((0, 3)), np.empty((0, 4)),
-                           controller_summary={"final_estimates": {"theta_hat": [1.0, 2.0, 3.0], "Theta_hat": None}})
+                           controller_summary={"final_estimates": {"theta_hat": [1.0, 2.0, 3.0], "W_hat": None}})
     m = report.run_metrics(empty)
     assert math.isnan(m["peak_body_displacement_m"]) and math.isnan(m["max_travel_ratio"])
     assert m["damper_estimate"] == {"y_I": 1.0, "c0": 2.0, "k0": 3.0}
@@ -137,11 +137,11 @@ def write_logs(folder: Path, res, skip_steps: set[int] = frozenset(), summaries:
         for k in range(n):
             if k in skip_steps:
                 continue
-            Th = s.Theta[k]
+            Th = s.W[k]
             log.write("/controller/step", {
                 "step": k, "counter": k % 16, "s1": 0.0, "current_cmd_a": res.commands[k],
                 "current_applied_a": s.current_a[k], "theta_hat": list(s.theta[k]),
-                "Theta_hat": [None if math.isnan(v) else v for v in Th], "excitation": 0.0,
+                "W_hat": [None if math.isnan(v) else v for v in Th], "excitation": 0.0,
                 "excitation_control": None, "frozen_damper": [False] * 3, "frozen_control": [], "mode": "adaptive",
                 "state": "running", "timing": {"t_rx_ns": 0, "compute_ns": 20_000, "latency_ns": 80_000 + k}},
                 t0 + k * 10**6 + 100_000)
@@ -170,7 +170,7 @@ def test_load_run_reads_back_the_logged_run(tmp_path, bump_adaptive):
     # estimates on the sample grid: exact where a step answered, held over the gaps
     ok = np.array([k not in gap for k in range(len(s.t_s))])
     np.testing.assert_allclose(r.theta_hat[ok], s.theta[ok])
-    np.testing.assert_allclose(r.Theta_hat[ok], s.Theta[ok])
+    np.testing.assert_allclose(r.W_hat[ok], s.W[ok])
     np.testing.assert_allclose(r.theta_hat[229], s.theta[199])
     m = report.run_metrics(r)
     for k in ("peak_body_displacement_m", "max_tyre_load_ratio", "damper_estimate", "control_estimate"):
@@ -198,7 +198,7 @@ def test_load_run_reports_missing_and_truncated_files(tmp_path, bump_adaptive):
 # ------------------------------------------------------------------------------------------------ table
 
 def test_table_has_every_controller_and_fits_100_columns():
-    runs = {c: synthetic_run(c, with_Theta=c in ("adaptive", "gradient")) for c in report.CONTROLLER_ORDER}
+    runs = {c: synthetic_run(c, with_W=c in ("adaptive", "gradient")) for c in report.CONTROLLER_ORDER}
     results = {c: report.run_metrics(r) for c, r in runs.items()}
     results["broken"] = {"error": "ValueError: no data", "plant_exit": 1}
     t = report.format_table(results)
@@ -252,7 +252,7 @@ def test_write_report_references_every_png_and_each_is_an_image(tmp_path, bump_a
 
 
 def test_figures_are_skipped_with_a_note_when_data_is_absent(tmp_path):
-    runs = {"passive": synthetic_run("passive", with_Theta=False)}
+    runs = {"passive": synthetic_run("passive", with_W=False)}
     figs = {f.name: f for f in report.make_figures(runs, tmp_path)}
     assert figs["control_estimates"].path is None and "no run has control-law estimates" in figs["control_estimates"].note
     assert figs["fig5_body_displacement"].path.exists()

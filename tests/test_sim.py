@@ -38,10 +38,10 @@ def test_passive_at_2A_is_worse(bump_results):
 
 def test_adaptive_estimate_moves_on_the_bump_and_frozen_does_not(bump_results):
     """The bump cannot tell adaptation from none by its peak (the command is saturated most of it, SPEC
-    section 4): what can fail is whether Theta_hat moved. W2_hat < 0 is the projection's, not tested here."""
+    section 4): what can fail is whether W_hat moved. W2_hat < 0 is the projection's, not tested here."""
     from cores.control_law import AdaptiveConfig
 
-    th0 = AdaptiveConfig().Theta0
+    th0 = AdaptiveConfig().W0
     moved = bump_results["adaptive"].metrics["control_estimate"]
     assert all(abs(a - b) > 1e-6 for a, b in zip(moved[:2] + moved[3:], th0[:2] + th0[3:]))
     frozen = run(load_scenario("bump"), CoreConfig(controller="frozen")).metrics["control_estimate"]

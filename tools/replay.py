@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable
 
-from mrd import cli
+from mrd import cli, logschemas
 from mrd.wire.codec import Sample
 
 PROG = "mrd-replay"
@@ -264,7 +264,7 @@ class WhatIfStats:
 
     def as_dict(self) -> dict:
         n = max(self.steps, 1)
-        fin = lambda r: {k: r.get(k) for k in ("step", "current_cmd_a", "theta_hat", "Theta_hat")}  # noqa: E731
+        fin = lambda r: {k: r.get(k) for k in ("step", "current_cmd_a", "theta_hat", "W_hat")}  # noqa: E731
         return {"steps": self.steps,
                 "current_cmd_rms_diff_a": math.sqrt(self.cmd_sq_diff / n),
                 "current_cmd_max_abs_diff_a": self.cmd_max_abs_diff,
@@ -403,7 +403,7 @@ def replay(path: str | Path, overrides: Iterable[str] = (), comparator: Comparat
                     break
                 pending = m
                 continue
-            rec = m[2]
+            rec = logschemas.migrate_step(m[2])
             if core is None:
                 cfg_att = [a for a in attachments if a.name == "config.json"]
                 if not cfg_att:

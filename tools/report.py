@@ -27,7 +27,7 @@ from typing import Callable, Iterable
 
 import numpy as np
 
-from mrd import cli
+from mrd import cli, logschemas
 from mrd.params import CONTROL_PERIOD_S, G_MPS2, PAPER, QuarterCarParams, with_overrides
 from tools.sim import Series, metrics
 
@@ -52,8 +52,8 @@ class RunData:
     """One controller run, plant truth and controller steps on the plant's sample grid.
 
     All per-sample arrays have length n (the readable plant samples, sorted by sample index); SI units.
-    `theta_hat` (n, 3) is [y_I, c0, k0], `Theta_hat` (n, 4) is [W1_1, W1_2, W1_3, W2]: the estimate of the
-    last controller step that answered a sample <= this one (NaN before the first step, and Theta_hat
+    `theta_hat` (n, 3) is [y_I, c0, k0], `W_hat` (n, 4) is [W1_1, W1_2, W1_3, W2]: the estimate of the
+    last controller step that answered a sample <= this one (NaN before the first step, and W_hat
     NaN throughout for baselines). `latency_ns` has one entry per controller step (NaN when not logged).
     `missing` says, one line each, what could not be read; empty when everything was there.
     """
@@ -71,7 +71,7 @@ class RunData:
     current_applied_a: np.ndarray
     current_cmd_a: np.ndarray
     theta_hat: np.ndarray
-    Theta_hat: np.ndarray
+    W_hat: np.ndarray
     latency_ns: np.ndarray = field(default_factory=lambda: np.empty(0))
     steps: int = 0
     controller_summary: dict | None = None
@@ -91,15 +91,15 @@ class RunData:
 
     @property
     def has_control_estimates(self) -> bool:
-        return bool(np.isfinite(self.Theta_hat).all(axis=1).any()) if self.n else False
+        return bool(np.isfinite(self.W_hat).all(axis=1).any()) if self.n else False
 
     def final_theta_hat(self) -> tuple[float, float, float] | None:
         """The last finite damper estimate (from the steps, else the controller summary), or None."""
         return _last_finite(self.theta_hat, 3, self.controller_summary, "theta_hat")
 
-    def final_Theta_hat(self) -> tuple[float, ...] | None:
+    def final_W_hat(self) -> tuple[float, ...] | None:
         """The last finite control estimate, or None (baselines have none)."""
-        return _last_finite(self.Theta_hat, 4, self.controller_summary, "Theta_hat")
+        return _last_finite(self.W_hat, 4, self.controller_summary, "W_hat")
 
     def estimate_moved(self) -> bool:
         """True when the damper estimate ever left its first logged value (adaptation was not frozen)."""
@@ -112,7 +112,7 @@ class RunData:
     def series(self) -> Series:
         """The same run as an `tools.sim.Series` (f_d_n is the true damper force, current the applied one)."""
         return Series(self.t_s, self.z_s_m, self.ddz_s_mps2, self.z_def_m, self.v_def_mps, self.f_mr_n,
-                      self.tyre_load_n, self.z_r_m, self.current_applied_a, self.theta_hat, self.Theta_hat,
+                      self.tyre_load_n, self.z_r_m, self.current_applied_a, self.theta_hat, self.W_hat,
                       theta_true=self.theta_true, dz_s_mps=self.dz_s_mps)
 
     @classmethod
@@ -123,7 +123,7 @@ class RunData:
         cmd = np.asarray(current_cmd_a, float) if current_cmd_a is not None else np.asarray(s.current_a, float)
         return cls(controller, np.arange(n), *(np.asarray(a, float) for a in (
             s.t_s, s.z_s_m, s.ddz_s_mps2, s.z_def_m, s.v_def_mps, s.f_d_n, s.tyre_load_n, s.z_r_m, s.current_a)),
-            cmd, np.asarray(s.theta, float), np.asarray(s.Theta, float), steps=n,
+            cmd, np.asarray(s.theta, float), np.asarray(s.W, float), steps=n,
             controller_summary=controller_summary, plant_summary=plant_summary, source="tools.sim",
             dz_s_mps=None if s.dz_s_mps is None else np.asarray(s.dz_s_mps, float),
             theta_true=None if s.theta_true is None else np.asarray(s.theta_true, float))
@@ -261,7 +261,8 @@ def load_run(controller_dir: Path) -> RunData:
     if not d.is_dir():
         missing.append(f"run folder {d} does not exist")
     truth = _read_topic(d / PLANT_LOG, TOPIC_TRUTH, "plant truth", missing)
-    steps = _read_topic(d / CONTROLLER_LOG, TOPIC_STEP, "controller steps", missing)
+    steps = [(t, logschemas.migrate_step(m)) for t, m in
+             _read_topic(d / CONTROLLER_LOG, TOPIC_STEP, "controller steps", missing)]
     csum = _read_json(d / CONTROLLER_SUMMARY, "controller summary", missing)
     psum = _read_json(d / PLANT_SUMMARY, "plant summary", missing)
 
@@ -282,14 +283,14 @@ def load_run(controller_dir: Path) -> RunData:
                               [t for t, _ in steps] if realtime else None,
                               [m.get("sample") for m in smsgs])
     theta = np.array([_vec(m.get("theta_hat"), 3) for m in smsgs]).reshape(-1, 3)
-    Theta = np.array([_vec(m.get("Theta_hat"), 4) for m in smsgs]).reshape(-1, 4)
+    W = np.array([_vec(m.get("W_hat"), 4) for m in smsgs]).reshape(-1, 4)
     lat = np.array([_f((m.get("timing") or {}).get("latency_ns")) if isinstance(m.get("timing"), dict)
                     else math.nan for m in smsgs], dtype=float)
     return RunData(
         controller=d.name, sample=sample, t_s=col("t_s"), z_s_m=x[:, 0].copy(), ddz_s_mps2=col("ddz_s_mps2"),
         z_def_m=col("z_def_m"), v_def_mps=col("v_def_mps"), f_mr_n=col("f_mr_n"), tyre_load_n=col("tyre_load_n"),
         z_r_m=col("z_r_m"), current_applied_a=col("current_applied_a"), current_cmd_a=col("current_cmd_a"),
-        theta_hat=_hold(step_sample, theta, sample), Theta_hat=_hold(step_sample, Theta, sample),
+        theta_hat=_hold(step_sample, theta, sample), W_hat=_hold(step_sample, W, sample),
         latency_ns=lat, steps=len(smsgs), controller_summary=csum, plant_summary=psum, missing=missing,
         source=str(d), dz_s_mps=x[:, 1].copy(),
         theta_true=(np.array([_vec(m.get("damper_theta"), 3) for m in rows]).reshape(-1, 3)
@@ -344,8 +345,8 @@ def run_metrics(run: RunData, params: QuarterCarParams = PAPER) -> dict:
         nan1, nan3, nan4 = np.full(1, np.nan), np.full((1, 3), np.nan), np.full((1, 4), np.nan)
         s = Series(*([nan1] * 9), nan3, nan4)
     th = run.final_theta_hat() or (math.nan,) * 3
-    Th = run.final_Theta_hat() or ()
-    m = metrics(s, params, theta=th, Theta=Th)
+    Th = run.final_W_hat() or ()
+    m = metrics(s, params, theta=th, W=Th)
     csum, psum = run.controller_summary, run.plant_summary
     lat = percentiles_us(csum, "latency_us")
     if all(v is None for v in lat.values()):
@@ -704,11 +705,11 @@ def fig_damper_estimates(runs: dict[str, RunData], path: Path, params: QuarterCa
 
 
 def fig_control_estimates(runs: dict[str, RunData], path: Path, params: QuarterCarParams = PAPER) -> FigureResult:
-    """Control-law estimate Theta_hat over time against the true Theta, one subplot per entry."""
+    """Control-law estimate W_hat over time against the true W, one subplot per entry."""
     res = FigureResult("control_estimates", "Control-law estimate vs truth (after paper Fig. 6)",
-                       "Control-law estimate Theta_hat = [W1_1, W1_2, W1_3, W2] over plant time (solid) against "
-                       "the true Theta (dashed). The baselines (passive, skyhook) have none. SPEC section 4: "
-                       "with the paper's gains Theta_hat is not expected to reach the truth within a run; the "
+                       "Control-law estimate W_hat = [W1_1, W1_2, W1_3, W2] over plant time (solid) against "
+                       "the true W (dashed). The baselines (passive, skyhook) have none. SPEC section 4: "
+                       "with the paper's gains W_hat is not expected to reach the truth within a run; the "
                        "figure shows what happened. Paper: Fig. 6.")
     have = {n: r for n, r in runs.items() if r.has_control_estimates}
     if not have:
@@ -726,7 +727,7 @@ def fig_control_estimates(runs: dict[str, RunData], path: Path, params: QuarterC
     for j, (lab, t) in enumerate(zip(labels, truth)):
         ax = axs[j // 2, j % 2]
         for n, r in have.items():
-            ax.plot(r.t_s, r.Theta_hat[:, j], color=color_of(n, names), lw=1.2, label=n)
+            ax.plot(r.t_s, r.W_hat[:, j], color=color_of(n, names), lw=1.2, label=n)
         if drift is not None:
             ax.plot(drift.t_s, W_t[:, j], color="black", ls="--", lw=1, label="truth (drifting)")
         else:
@@ -822,7 +823,7 @@ def _counts(d: dict | None) -> str:
 
 def _html_table(results: dict[str, dict], params: QuarterCarParams) -> str:
     head = ("controller", "peak |z_s| (m)", "RMS body acc. (m/s^2)", "max tyre-load ratio", "max travel ratio",
-            "y_I err (%)", "c0 err (%)", "k0 err (%)", "Theta_hat (final)", "latency p50 / p99 / p99.9 / max (us)",
+            "y_I err (%)", "c0 err (%)", "k0 err (%)", "W_hat (final)", "latency p50 / p99 / p99.9 / max (us)",
             "round trip p50 / p99 (us)", "late share", "faults seen", "faults injected")
     rows = ["<tr>" + "".join(f"<th>{html.escape(h)}</th>" for h in head) + "</tr>"]
     for name, m in results.items():
@@ -842,12 +843,12 @@ def _html_table(results: dict[str, dict], params: QuarterCarParams) -> str:
                  " / ".join(_cell(rtt.get(k), ".1f") for k in ("p50_us", "p99_us")),
                  _cell(m.get("late_share"), ".2%") if isinstance(m.get("late_share"), (int, float)) else "n/a",
                  _counts(m.get("faults_seen")), _counts(m.get("faults_injected"))]
-        wrap = {8, 12, 13}  # Theta_hat and the two fault counts: long lists, given room to wrap in
+        wrap = {8, 12, 13}  # W_hat and the two fault counts: long lists, given room to wrap in
         rows.append("<tr>" + "".join(f"<td class='wrap'>{html.escape(c)}</td>" if i in wrap else
                                      f"<td>{html.escape(c)}</td>" for i, c in enumerate(cells)) + "</tr>")
     t = params.control_truth()
     d = params.damper
-    foot = (f"Truth: y_I {d.y_I:g} N/A, c0 {d.c0:g} Ns/m, k0 {d.k0:g} N/m; Theta = ["
+    foot = (f"Truth: y_I {d.y_I:g} N/A, c0 {d.c0:g} Ns/m, k0 {d.k0:g} N/m; W = ["
             + ", ".join(f"{v:.4g}" for v in t) + "]. Tyre-load ratio |F_t + F_b| / ((m_s + m_us) g) must stay "
             "below 1 (road holding), travel ratio |z_def| / z_max at most 1. Faults seen: frame rejections by "
             "reason and safe-state entries, as the controller counted them.")

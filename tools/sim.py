@@ -52,7 +52,7 @@ class Series:
     z_r_m: np.ndarray
     current_a: np.ndarray
     theta: np.ndarray         # (n, 3)
-    Theta: np.ndarray         # (n, 4), nan for baselines
+    W: np.ndarray         # (n, 4), nan for baselines
     force_demand_n: np.ndarray | None = None   # F* of force laws (cores.baselines), else None
     theta_true: np.ndarray | None = None   # (n, 3) true [y_I, c0, k0] at each sample (they may drift)
     dz_s_mps: np.ndarray | None = None     # body velocity (for s1)
@@ -107,7 +107,7 @@ def timeline(t_s: np.ndarray, est: np.ndarray, truth: np.ndarray, step_s: float 
 
 
 def metrics(series: Series, params: QuarterCarParams, core: ControllerCore | None = None,
-            theta: tuple | None = None, Theta: tuple | None = None, Lambda: float = 5.0) -> dict:
+            theta: tuple | None = None, W: tuple | None = None, Lambda: float = 5.0) -> dict:
     """The figures every tool reports (keys of `mrd-sim --json`): the paper's (peak |z_s|, unweighted RMS
     body acceleration, max tyre-load and travel ratios, estimates) and the ride set of
     `mrd.comfort.ride_metrics` (ISO 2631-1 Wk-weighted RMS and VDV, RMS/peak dynamic tyre load and travel,
@@ -117,7 +117,7 @@ def metrics(series: Series, params: QuarterCarParams, core: ControllerCore | Non
     per-sample truth, `damper_tracking` and `damper_timeline` too."""
     d = params.damper
     th = theta if theta is not None else tuple(series.theta[-1]) if len(series.theta) else (math.nan,) * 3
-    Th = Theta if Theta is not None else tuple(series.Theta[-1]) if len(series.Theta) else ()
+    Th = W if W is not None else tuple(series.W[-1]) if len(series.W) else ()
     Th = [float(v) for v in Th if not math.isnan(v)]
     static = (params.m_s + params.m_us) * G_MPS2
     if len(series.t_s) >= 2:
@@ -192,7 +192,7 @@ def run(scenario: Scenario, core_cfg: CoreConfig, period_s: float = CONTROL_PERI
     cols = {k: np.empty(n) for k in ("t", "zs", "acc", "zd", "vd", "fd", "tyre", "zr", "cur", "dzs")}
     theta = np.empty((n, 3))
     theta_true = np.empty((n, 3))
-    Theta = np.full((n, 4), np.nan)
+    W = np.full((n, 4), np.nan)
     force_law = hasattr(core.law, "force_demand_n")
     f_star = np.full(n, np.nan) if force_law else None
     commands = []
@@ -216,8 +216,8 @@ def run(scenario: Scenario, core_cfg: CoreConfig, period_s: float = CONTROL_PERI
         cols["dzs"][k] = tr.x[1]
         theta_true[k] = tr.damper
         theta[k] = r.theta
-        if r.Theta:
-            Theta[k] = r.Theta
+        if r.W:
+            W[k] = r.W
         if force_law:
             f_star[k] = core.law.force_demand_n
         i_cmd = r.current_a if wire is None else wire.command(r.current_a)
@@ -230,7 +230,7 @@ def run(scenario: Scenario, core_cfg: CoreConfig, period_s: float = CONTROL_PERI
             progress(k / n)
     wall = time.perf_counter() - t0
     s = Series(cols["t"], cols["zs"], cols["acc"], cols["zd"], cols["vd"], cols["fd"], cols["tyre"], cols["zr"],
-               cols["cur"], theta, Theta, f_star, theta_true, cols["dzs"])
+               cols["cur"], theta, W, f_star, theta_true, cols["dzs"])
     return SimResult(scenario, core_cfg.controller, s, metrics(s, params, Lambda=core_cfg.adaptive.Lambda),
                      commands, wall, n)
 

@@ -199,7 +199,7 @@ def run_one(spec: RunSpec) -> dict:
             if k in SCALAR_METRICS_SKIP:
                 continue
             row[k] = float(v) if isinstance(v, (int, float)) and v is not None else None
-        for name, key in (("damper_estimate", "theta_hat"), ("control_estimate", "Theta_hat")):
+        for name, key in (("damper_estimate", "theta_hat"), ("control_estimate", "W_hat")):
             v = m.get(name)
             vals = list(v.values()) if isinstance(v, dict) else list(v or [])
             for i, x in enumerate(vals):

@@ -7,7 +7,7 @@ The layout reads only the topics the daemons log to MCAP and serve live (mrd.liv
 Open connection -> ws://127.0.0.1:PORT, one per daemon) and on the MCAP files (open controller.mcap and
 plant.mcap together). Tabs:
 - "Paper Figs. 5, 7, 8": body displacement z_s with the road, tyre load, suspension travel z_def;
-- "Estimates vs truth": y_I, c0, k0 (damper) and Theta (control) estimates, truth in the labels;
+- "Estimates vs truth": y_I, c0, k0 (damper) and W (control) estimates, truth in the labels;
 - "Control": s1, commanded and applied current, excitation, and the daemon's state over time;
 - "Timing": latency and compute time per step (us), sensors as the controller saw them.
 tests/test_live.py checks that the checked-in file equals this script's output and that every path
@@ -53,8 +53,8 @@ def layout() -> fl.Layout:
         plot(f"y_I estimate (truth {d.y_I:g} N/A)", [(f"{step}.theta_hat[0]", "y_I hat")], "N/A"),
         plot(f"c0 estimate (truth {d.c0:g} N s/m)", [(f"{step}.theta_hat[1]", "c0 hat")], "N s/m"),
         plot(f"k0 estimate (truth {d.k0:g} N/m)", [(f"{step}.theta_hat[2]", "k0 hat")], "N/m"),
-        plot("control estimates Theta (truth " + ", ".join(f"{v:.4g}" for v in th) + ")",
-             [(f"{step}.Theta_hat[{i}]", name) for i, name in enumerate(("W1_1", "W1_2", "W1_3", "W2"))]))
+        plot("control estimates W (truth " + ", ".join(f"{v:.4g}" for v in th) + ")",
+             [(f"{step}.W_hat[{i}]", name) for i, name in enumerate(("W1_1", "W1_2", "W1_3", "W2"))]))
     control = column(
         plot("sliding variable s1", [(f"{step}.s1", "s1")]),
         plot("coil current (A)", [(f"{step}.current_cmd_a", "commanded"), (f"{step}.current_applied_a", "applied"),
