@@ -16,7 +16,9 @@ import random
 import statistics
 import time
 
-from mrd.wire.codec import Codec, Sample
+from mrd.wire.codec import Codec
+
+from mrd.wire.frames import Sample
 
 
 from _env import print_header  # noqa: E402  (bench/ is on sys.path when a script runs)

@@ -28,7 +28,8 @@ from regenerate import lockstep_run  # noqa: E402
 
 from mrd import mcaplog  # noqa: E402
 from mrd.mcaplog import LogReadReport, iter_messages  # noqa: E402
-from tools import replay as rp  # noqa: E402
+from tools import core_replay as rp  # noqa: E402
+from tools.step_compare import Comparator  # noqa: E402
 
 
 from _env import print_header  # noqa: E402  (bench/ is on sys.path when a script runs)
@@ -84,7 +85,7 @@ def main() -> None:
             c = ControllerCore(cfg)
             results[:] = [c.step(1e-3, s) for s in samples]
         t_core = best(core_only, args.repeat)
-        comp = rp.Comparator()
+        comp = Comparator()
 
         def build_compare():
             for i, (s, res_, lg) in enumerate(zip(samples, results, logged)):

@@ -1,7 +1,7 @@
 """The controller core: damper estimator + control law, one `step` per valid sample. Pure, no I/O.
 
 This is what the daemon calls at 1 kHz, what `mrd-sim` calls directly and what `mrd-replay` re-runs.
-A step consumes one validated measurement (an object with the fields of `mrd.wire.codec.Sample` /
+A step consumes one validated measurement (an object with the fields of `mrd.wire.frames.Sample` /
 `cores.plant.Measurement`: z_def_m, v_def_mps, f_d_n, z_s_m, dz_s_mps, i_meas_a) and returns a
 `StepResult`.
 

@@ -8,7 +8,7 @@ with the same JSON and the same schemas as the MCAP file, so one Foxglove layout
 
 | process | live topics | what Foxglove can plot |
 |---|---|---|
-| mrd-controller | `/controller/step`, `/controller/sample` | s1, commanded and applied current, the damper and control estimates, excitation, state, latency and compute time; the measured sensors |
+| mrd-controller | `/controller/step`, `/controller/sample`, `/controller/status` | s1, commanded and applied current, the damper and control estimates, excitation, latency and compute time; the measured sensors; the daemon's state, faults and counters (a few Hz) |
 | mrd-plant | `/plant/truth` | body and wheel motion, road, suspension travel, tyre load, damper force (the paper's Figs. 5, 7, 8) |
 
 Real-time contract (the loop is never slowed by a viewer):
@@ -39,7 +39,7 @@ from mrd.config import Param
 log = logging.getLogger("mrd.live")
 
 LIVE_TOPICS = {
-    "controller": (logschemas.TOPIC_STEP, logschemas.TOPIC_SAMPLE),
+    "controller": (logschemas.TOPIC_STEP, logschemas.TOPIC_SAMPLE, logschemas.TOPIC_STATUS),
     "plant": (logschemas.TOPIC_TRUTH,),
 }
 

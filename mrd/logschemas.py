@@ -121,7 +121,6 @@ STEP = _schema(
         "frozen_control": {"type": "array", "items": BOOL, "description": "per direction [W1_1, W1_2, W1_3, W2]: "
                            "kappa term held (empty for baselines)"},
         "mode": {"type": ["string", "integer"], "description": "controller mode (e.g. adaptive, passive, skyhook)"},
-        "state": {"type": ["string", "integer"], "description": "daemon state (e.g. run, safe)"},
         "timing": {
             "type": "object",
             "description": "wall-clock fields; replay ignores this object",
@@ -134,7 +133,7 @@ STEP = _schema(
         },
     },
     ["step", "counter", "s1", "current_cmd_a", "current_applied_a", "theta_hat", "W_hat",
-     "excitation", "excitation_control", "frozen_damper", "frozen_control", "mode", "state"],
+     "excitation", "excitation_control", "frozen_damper", "frozen_control", "mode"],
 )
 
 EVENT = _schema(
@@ -298,6 +297,9 @@ def frame_to_dict(msg) -> dict[str, Any]:
 # /controller/step (replay, report) pass records through migrate_step so that older logs still read
 # (tests/golden/*.mcap carry the old names: the golden replay exercises this).
 RENAMED_STEP_FIELDS = {"Theta_hat": "W_hat"}   # the control estimate: W (paper's W1, W2), was Theta
+# fields older step records carried and current ones do not: "state" was always "running" (a step is
+# only made in that state); the daemon's state is in /controller/status and /events
+DROPPED_STEP_FIELDS = ("state",)
 
 
 def migrate_step(rec: dict) -> dict:
@@ -305,4 +307,6 @@ def migrate_step(rec: dict) -> dict:
     for old, new in RENAMED_STEP_FIELDS.items():
         if old in rec:
             rec[new] = rec.pop(old)
+    for old in DROPPED_STEP_FIELDS:
+        rec.pop(old, None)
     return rec

@@ -34,14 +34,16 @@ from pathlib import Path
 from mrd import cli
 
 from daemon_shell import runs
+from daemon_shell.shell import DaemonParts, DaemonShell
 from mrd.config import Param, Schema
 from mrd.logschemas import TOPIC_PLANT_COMMAND, sent_frame
-from mrd.logsetup import setup_logging
 from mrd.mcaplog import LogRotator
 from mrd.sdnotify import Notifier
-from mrd.timing import Histogram, PhaseTimes, RxClock, peak_rss_mb, setup_realtime, sleep_until_ns
+from mrd.timing import Histogram, PhaseTimes, RxClock, peak_rss_mb, sleep_until_ns
 from mrd.wire import limits
-from mrd.wire.bus import BUS_GONE_ERRNOS
+from mrd.wire.frames import Command, StatusFrame
+from mrd.wire.quantize import SensorWire
+from mrd.wire.bus import BUS_GONE_ERRNOS, OwnFrameFilter, TxStats, recv_foreign, send_frame
 from cores.actuation import CommandSchedule
 from cores.faults import FaultInjector
 from cores.scenarios import BUILTIN, ScenarioError, load_scenario
@@ -78,8 +80,6 @@ class PlantEmulator:
 
     def __init__(self, cfg, scenario, bus, codec, log_sink=None, notifier: Notifier | None = None,
                  clock=time.monotonic_ns, reopen_bus=None, keep_commands: bool = True):
-        from mrd.wire.bus import OwnFrameFilter, TxStats
-        from mrd.wire.quantize import SensorWire
 
         self.cfg, self.scenario, self.bus, self.codec = cfg, scenario, bus, codec
         self.plant = scenario.make_plant()
@@ -140,8 +140,6 @@ class PlantEmulator:
 
     # ---------------------------------------------------------------- bus
     def send(self, fid: int, data: bytes) -> None:
-        from mrd.wire.bus import send_frame
-
         send_frame(self.bus, fid, data, self.tx, own=self.own)
         if self.log_frames:
             wall = time.time_ns()
@@ -170,8 +168,6 @@ class PlantEmulator:
             return False
 
     def _handle(self, msg, now: int, k: int) -> bool:
-        from mrd.wire.codec import Command, StatusFrame
-
         t_if = self.rx_clock.to_mono(msg.timestamp, now)
         if t_if >= self.run_start_ns:        # not the backlog queued while the run was being set up
             self.phases.add(P_RECEIVE, now - t_if)
@@ -230,9 +226,6 @@ class PlantEmulator:
         """Wait for any ControllerStatus frame (the controller sends them from start-up)."""
         if timeout_s <= 0:
             return True
-        from mrd.wire.bus import recv_foreign
-        from mrd.wire.codec import StatusFrame
-
         end = self.clock() + int(timeout_s * 1e9)
         while self.clock() < end and not should_stop():
             self.notifier.watchdog_if_due(self.clock())   # the wait may be longer than WatchdogSec
@@ -294,137 +287,161 @@ class PlantEmulator:
     run_start_ns = 0
 
     def run(self, should_stop, progress=None, take_rotate=lambda: False) -> dict:
-        from mrd.wire.bus import recv_foreign
-
+        """The loop of named phases, once per sample k: `send_sample` (measure, log the truth, encode,
+        send), then `await_answer` (lockstep: until the answer) or `await_deadline` (realtime: until the
+        next deadline), `integrate` (each command acting from when it arrived) and `housekeeping`."""
         clock = self.clock
-        plant, codec, faults = self.plant, self.codec, self.faults
         next_ns = clock()
         start = next_ns
-        # truth is stamped on the nominal sample instants, anchored to wall time like every other record
-        start_wall = time.time_ns()
-        self.start_wall = start_wall
+        self.start_wall = time.time_ns()   # truth is stamped on the nominal sample instants, anchored to wall time
         self.run_start_ns = next_ns
         self.cpu0 = time.process_time()
-        ph = self.phases
         for k in range(self.n_samples):
             if should_stop():
                 break
-            t_s = k * self.period_s
             start_ns = next_ns                 # the deadline of sample k: plant time t_k on the monotonic clock
-            self.t_k_s = plant.t_s
-            # phase 1: sample k out (with faults)
-            t0 = clock()
-            m = faults.measurement(t_s, plant.measure())
-            t1 = clock()
-            ph.add(P_MEASURE, t1 - t0)
-            if self.log is not None:        # ground truth at the sample instant t_k
-                tr = plant.truth()
-                self.log.write("/plant/truth", {
-                    "t_s": tr.t_s, "x": list(tr.x), "z_r_m": tr.z_r_m, "dz_r_mps": tr.dz_r_mps, "z_def_m": tr.z_def_m,
-                    "v_def_mps": tr.v_def_mps, "f_mr_n": tr.f_mr_n, "tyre_load_n": tr.tyre_load_n,
-                    "ddz_s_mps2": tr.ddz_s_mps2, "current_applied_a": tr.current_applied_a,
-                    "current_cmd_a": tr.current_cmd_a, "damper_theta": list(tr.damper), "sample": k,
-                    "faults": faults.active_kinds(t_s)},
-                    start_wall + k * self.period_ns)
-                t0 = clock()
-                ph.add(P_LOG, t0 - t1)
-                t1 = t0
-
-            c = faults.counter(k, t_s)
-            self.counter_k = c
-            frames = codec.encode_sample(self.wire.clip(c, m))
-            now = clock()
-            ph.add(P_ENCODE, now - t1)
-            self.answered[c] = False
-            self.sent_ns[c] = now
-            for delay_s, fid, data in faults.frames(t_s, frames):
-                if delay_s > 0:
-                    self._seq += 1
-                    heapq.heappush(self.pending, (now + int(delay_s * 1e9), self._seq, fid, data))
-                else:
-                    self.send(fid, data)
-            self.sent_ns[c] = t_sent = clock()
-            ph.add(P_SEND, t_sent - now)
-            for fid, data in faults.flood(t_s, self.period_s):
-                self.send(fid, data)
-            # phase 2: receive until the answer (lockstep) or the next deadline (realtime)
+            c = self.send_sample(k)
             next_ns += self.period_ns
             if self.lockstep:
-                deadline = clock() + self.lock_timeout_ns
-                got = False
-                while not got:
-                    now = clock()
-                    if self.pending:
-                        self.flush_pending(now)
-                        wait = min(deadline, self.pending[0][0]) - now if self.pending else deadline - now
-                    else:
-                        wait = deadline - now
-                    if now >= deadline:
-                        self.lockstep_timeouts += 1
-                        break
-                    msg = recv_foreign(self.bus, self.own, max(wait, 0) / 1e9)
-                    if msg is not None:
-                        got = self.handle(msg, clock(), k)
-                    if should_stop():
-                        break
+                self.await_answer(k, should_stop)
             else:
-                while True:
-                    now = clock()
-                    self.flush_pending(now)
-                    left = next_ns - now - self.spin_ns
-                    if self.pending:
-                        left = min(left, self.pending[0][0] - now)
-                    if left <= 0:
-                        break
-                    msg = recv_foreign(self.bus, self.own, left / 1e9)
-                    if msg is not None:
-                        self.handle(msg, clock(), k)
-                # drain what is already there, then spin to the deadline
-                while True:
-                    msg = recv_foreign(self.bus, self.own, 0.0)
-                    if msg is None:
-                        break
-                    self.handle(msg, clock(), k)
-                sleep_until_ns(next_ns, self.spin_ns, clock)
-                late = clock() - next_ns
-                self.h_lateness.add(late)
-                while True:                   # what came during the spin belongs to this period
-                    msg = recv_foreign(self.bus, self.own, 0.0)
-                    if msg is None:
-                        break
-                    self.handle(msg, clock(), k)
-                if late > 2 * self.period_ns:
-                    # fell behind (a stall): re-anchor the schedule instead of bursting samples to catch up;
-                    # plant time still advances one period per sample
-                    self.deadline_slips += 1
-                    next_ns = clock()
+                next_ns = self.await_deadline(k, next_ns)
             if not self.answered[c]:
                 self.missing_commands += 1
-            # phase 3: advance, each command acting from when it arrived (lockstep: t_k + delay)
             now = clock()
-            if self.tx.last_errno in BUS_GONE_ERRNOS and self.reopen_bus is not None and now >= self.next_reopen_ns:
-                self.try_reopen(now)
-            self.apply_period(k, start_ns, now if self.lockstep else next_ns)
-            t_int = clock()
-            ph.add(P_INTEGRATE, t_int - now)
-            if self.rotate_every and k and k % self.rotate_every == 0 and self.rotator is not None:
-                self.rotations += 1                                # periodic: bounded memory on long runs
-                self.rotator.request(f"{self.log.paths[0].stem}-{self.rotations:03d}")
-            if take_rotate() and self.rotator is not None:       # SIGHUP: new MCAP file, off the loop
-                self.rotations += 1
-                self.rotator.request(f"{self.log.paths[0].stem}-{self.rotations:03d}")
-            if progress is not None and k % 500 == 0:
-                progress(k, self.n_samples)
-            self.notifier.watchdog_if_due(now)
-            if k % 1000 == 999:
-                gc.collect(0)
-                self.rx_clock.resync()
-            ph.add(P_HOUSEKEEPING, clock() - t_int)
+            t_int = self.integrate(k, start_ns, now if self.lockstep else next_ns, now)
+            self.housekeeping(k, now, t_int, progress, take_rotate)
         if self.rotator is not None:
             self.rotator.stop()                 # a pending rotation ends before the log is closed
         self.wall_s = (clock() - start) / 1e9
         self.cpu_s = time.process_time() - self.cpu0
-        # let the last answer and delayed frames arrive
+        self.drain()
+        return self.summary()
+
+    # ---------------------------------------------------------------- phases
+    def send_sample(self, k: int) -> int:
+        """Phases measure, log, encode, send: sample k out (with faults); returns its counter."""
+        clock, ph, faults = self.clock, self.phases, self.faults
+        t_s = k * self.period_s
+        self.t_k_s = self.plant.t_s
+        t0 = clock()
+        m = faults.measurement(t_s, self.plant.measure())
+        t1 = clock()
+        ph.add(P_MEASURE, t1 - t0)
+        if self.log is not None:        # ground truth at the sample instant t_k
+            tr = self.plant.truth()
+            self.log.write("/plant/truth", {
+                "t_s": tr.t_s, "x": list(tr.x), "z_r_m": tr.z_r_m, "dz_r_mps": tr.dz_r_mps, "z_def_m": tr.z_def_m,
+                "v_def_mps": tr.v_def_mps, "f_mr_n": tr.f_mr_n, "tyre_load_n": tr.tyre_load_n,
+                "ddz_s_mps2": tr.ddz_s_mps2, "current_applied_a": tr.current_applied_a,
+                "current_cmd_a": tr.current_cmd_a, "damper_theta": list(tr.damper), "sample": k,
+                "faults": faults.active_kinds(t_s)},
+                self.start_wall + k * self.period_ns)
+            t0 = clock()
+            ph.add(P_LOG, t0 - t1)
+            t1 = t0
+        c = faults.counter(k, t_s)
+        self.counter_k = c
+        frames = self.codec.encode_sample(self.wire.clip(c, m))
+        now = clock()
+        ph.add(P_ENCODE, now - t1)
+        self.answered[c] = False
+        self.sent_ns[c] = now
+        for delay_s, fid, data in faults.frames(t_s, frames):
+            if delay_s > 0:
+                self._seq += 1
+                heapq.heappush(self.pending, (now + int(delay_s * 1e9), self._seq, fid, data))
+            else:
+                self.send(fid, data)
+        self.sent_ns[c] = t_sent = clock()
+        ph.add(P_SEND, t_sent - now)
+        for fid, data in faults.flood(t_s, self.period_s):
+            self.send(fid, data)
+        return c
+
+    def await_answer(self, k: int, should_stop) -> None:
+        """Phase receive, lockstep: until the command answering sample k (or run.lockstep_timeout_ms)."""
+        clock = self.clock
+        deadline = clock() + self.lock_timeout_ns
+        got = False
+        while not got:
+            now = clock()
+            if self.pending:
+                self.flush_pending(now)
+                wait = min(deadline, self.pending[0][0]) - now if self.pending else deadline - now
+            else:
+                wait = deadline - now
+            if now >= deadline:
+                self.lockstep_timeouts += 1
+                break
+            msg = recv_foreign(self.bus, self.own, max(wait, 0) / 1e9)
+            if msg is not None:
+                got = self.handle(msg, clock(), k)
+            if should_stop():
+                break
+
+    def await_deadline(self, k: int, next_ns: int) -> int:
+        """Phase receive, realtime: handle what arrives until the deadline `next_ns`; returns the next
+        deadline (re-anchored after a stall instead of bursting samples to catch up)."""
+        clock = self.clock
+        while True:
+            now = clock()
+            self.flush_pending(now)
+            left = next_ns - now - self.spin_ns
+            if self.pending:
+                left = min(left, self.pending[0][0] - now)
+            if left <= 0:
+                break
+            msg = recv_foreign(self.bus, self.own, left / 1e9)
+            if msg is not None:
+                self.handle(msg, clock(), k)
+        self.drain_now(k)                    # what is already there, then spin to the deadline
+        sleep_until_ns(next_ns, self.spin_ns, clock)
+        late = clock() - next_ns
+        self.h_lateness.add(late)
+        self.drain_now(k)                    # what came during the spin belongs to this period
+        if late > 2 * self.period_ns:
+            # fell behind (a stall): plant time still advances one period per sample
+            self.deadline_slips += 1
+            next_ns = clock()
+        return next_ns
+
+    def drain_now(self, k: int) -> None:
+        while True:
+            msg = recv_foreign(self.bus, self.own, 0.0)
+            if msg is None:
+                return
+            self.handle(msg, self.clock(), k)
+
+    def integrate(self, k: int, start_ns: int, end_ns: int, now: int) -> int:
+        """Phase integrate: reopen a vanished bus if due, then advance the plant over the period, each
+        command acting from when it arrived (lockstep: t_k + delay). Returns the clock after it."""
+        if self.tx.last_errno in BUS_GONE_ERRNOS and self.reopen_bus is not None and now >= self.next_reopen_ns:
+            self.try_reopen(now)
+        self.apply_period(k, start_ns, end_ns)
+        t_int = self.clock()
+        self.phases.add(P_INTEGRATE, t_int - now)
+        return t_int
+
+    def housekeeping(self, k: int, now: int, t_int: int, progress, take_rotate) -> None:
+        """Phase housekeeping: log rotation (periodic and SIGHUP), progress, watchdog, GC, stamp resync."""
+        if self.rotate_every and k and k % self.rotate_every == 0 and self.rotator is not None:
+            self.rotations += 1                                # periodic: bounded memory on long runs
+            self.rotator.request(f"{self.log.paths[0].stem}-{self.rotations:03d}")
+        if take_rotate() and self.rotator is not None:       # SIGHUP: new MCAP file, off the loop
+            self.rotations += 1
+            self.rotator.request(f"{self.log.paths[0].stem}-{self.rotations:03d}")
+        if progress is not None and k % 500 == 0:
+            progress(k, self.n_samples)
+        self.notifier.watchdog_if_due(now)
+        if k % 1000 == 999:
+            gc.collect(0)
+            self.rx_clock.resync()
+        self.phases.add(P_HOUSEKEEPING, self.clock() - t_int)
+
+    def drain(self) -> None:
+        """After the last sample: let the last answer and delayed frames arrive (50 ms at most)."""
+        clock = self.clock
         end = clock() + 50_000_000
         while clock() < end:
             self.flush_pending(clock())
@@ -433,7 +450,6 @@ class PlantEmulator:
                 break
             if msg is not None:
                 self.handle(msg, clock(), -1)
-        return self.summary()
 
     def summary(self) -> dict:
         n = self.n_applied
@@ -478,7 +494,6 @@ def _main(argv: list[str]) -> int:
 
 
 def _run(args, signals) -> int:
-    from mrd.mcaplog import LogError
     from mrd.wire.codec import Codec
 
     over = list(args.overrides)
@@ -494,34 +509,18 @@ def _run(args, signals) -> int:
         scenario = load_scenario(cfg["scenario.name"])
     except ScenarioError as e:
         raise cli.InputError(f"scenario.name: {e}") from None
-    runs.check_output_file(args.summary_json, "--summary-json")
-    runs.check_output_file(args.commands_out, "--commands-out")
-    setup_logging(args.log_level or "info")
-    notifier = Notifier.from_env(unset_environment=True)
     codec = Codec()
     params = scenario.make_plant().p
-    sink = runs.open_run_log(args.log_dir, cfg, "plant", attach_files=[codec.dbc_path], scenario=scenario.name,
-                             metadata={"process": PROG, "mode": cfg["run.mode"]},
-                             attachments=[("scenario.json", json.dumps(scenario.as_dict(), indent=2), "application/json"),
-                                          ("plant_params.json", json.dumps(params.as_dict(), indent=2),
-                                           "application/json")])
-    spec = cfg["bus.spec"] or None
-    receive_ids = (codec.CURRENT_COMMAND_ID, codec.CONTROLLER_STATUS_ID)
-    bus = runs.open_bus_for(spec, receive_ids, sink)
-    running = False
-    try:
-        rt = setup_realtime(cfg["realtime.sched_fifo"], cfg["realtime.priority"], cfg["realtime.cpu"],
-                            cfg["realtime.gc_freeze"], log, cfg["realtime.switch_interval_us"] * 1e-6)
-        emu = PlantEmulator(cfg, scenario, bus, codec, sink, notifier,
-                            reopen_bus=lambda: runs.open_bus_for(spec, receive_ids),
-                            keep_commands=bool(args.commands_out))
-        if sink is not None:
-            sink.add_metadata("mrd.realtime", rt)
-        notifier.ready(status=f"waiting for the controller on {spec or 'default bus'}")
-        running = True
+    bus_name = cfg["bus.spec"] or "default bus"
+
+    def build(bus, sink, notifier, reopen_bus):
+        return PlantEmulator(cfg, scenario, bus, codec, sink, notifier, reopen_bus=reopen_bus,
+                             keep_commands=bool(args.commands_out))
+
+    def loop(emu: PlantEmulator, notifier) -> dict:
         if not emu.wait_for_controller(cfg["run.wait_for_controller_s"], lambda: signals.stop_requested):
             log.warning("no ControllerStatus within %.1f s; starting anyway", cfg["run.wait_for_controller_s"])
-        log.info("playing %s (%d samples, %s) on %s", scenario.name, emu.n_samples, cfg["run.mode"], spec or "default bus")
+        log.info("playing %s (%d samples, %s) on %s", scenario.name, emu.n_samples, cfg["run.mode"], bus_name)
         notifier.status(f"playing {scenario.name}")
         tty = sys.stderr.isatty()
         step = max(1, emu.n_samples // (20 if tty else 4))
@@ -534,41 +533,26 @@ def _run(args, signals) -> int:
         if args.progress and tty:
             print(file=sys.stderr)
         notifier.stopping()
-    except BaseException:
-        if not running and sink is not None:      # failed before the run: leave nothing behind
-            sink.discard()
-            sink = None
-        raise
-    finally:
-        gc.enable()
-        try:
-            emu.bus.shutdown() if "emu" in locals() else bus.shutdown()
-        except Exception:  # noqa: BLE001
-            pass
-        log_st = None
-        if sink is not None:
-            try:
-                log_st = sink.close()
-            except LogError as e:
-                log.error("%s", e)
-    if log_st is not None:
-        summary["log"] = {"state": "failing" if log_st.error else "ok", "error": log_st.error,
-                          "written": log_st.written, "dropped": log_st.dropped, "failures": log_st.failures,
-                          "resumed": log_st.resumed}
-    rtt = summary["round_trip_us"]
-    log.info("summary: %d samples, round trip p50 %s us p99 %s us max %s us, %d late, %d missing, faults %s",
-             summary["samples"], rtt["p50_us"], rtt["p99_us"], rtt["max_us"], summary["late_commands"],
-             summary["missing_commands"], {k: v for k, v in summary["faults_injected"].items() if v})
-    log.info("loop phases (us):\n%s", PhaseTimes.format(summary["phases_us"]))
-    if args.summary_json:
-        Path(args.summary_json).write_text(json.dumps(summary, indent=2))
-    if args.commands_out:
-        Path(args.commands_out).write_text(json.dumps(emu.commands_seq))
-    if log_st is not None and log_st.failures:
-        log.error("the log is incomplete: writing failed %d time(s), %d messages lost, resumed %d time(s)",
-                  log_st.failures, log_st.dropped, log_st.resumed)
-        return cli.EXIT_LOG_INCOMPLETE
-    return cli.EXIT_OK
+        return summary
+
+    def report(summary: dict) -> None:
+        rtt = summary["round_trip_us"]
+        log.info("summary: %d samples, round trip p50 %s us p99 %s us max %s us, %d late, %d missing, faults %s",
+                 summary["samples"], rtt["p50_us"], rtt["p99_us"], rtt["max_us"], summary["late_commands"],
+                 summary["missing_commands"], {k: v for k, v in summary["faults_injected"].items() if v})
+
+    def after(emu: PlantEmulator, summary: dict) -> None:
+        if args.commands_out:
+            Path(args.commands_out).write_text(json.dumps(emu.commands_seq))
+
+    parts = DaemonParts(
+        log_name="plant", receive_ids=(codec.CURRENT_COMMAND_ID, codec.CONTROLLER_STATUS_ID),
+        ready_status=f"waiting for the controller on {bus_name}", build=build, loop=loop, report=report,
+        after=after, outputs=((args.commands_out, "--commands-out"),),
+        log_kw={"scenario": scenario.name, "metadata": {"process": PROG, "mode": cfg["run.mode"]},
+                "attachments": [("scenario.json", json.dumps(scenario.as_dict(), indent=2), "application/json"),
+                                ("plant_params.json", json.dumps(params.as_dict(), indent=2), "application/json")]})
+    return DaemonShell(PROG, log, args, cfg, signals).run(parts, codec)
 
 
 def main(argv: list[str] | None = None) -> None:

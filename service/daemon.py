@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import argparse
 import gc
-import json
 import logging
 import math
 import time
@@ -45,14 +44,14 @@ from pathlib import Path
 
 from mrd import cli
 
-from daemon_shell import runs
+from daemon_shell.shell import DaemonParts, DaemonShell, log_health
 from mrd.logschemas import sent_frame
-from mrd.logsetup import RateLimitedLogger, setup_logging
+from mrd.logsetup import RateLimitedLogger
 from mrd.sdnotify import Notifier
 from mrd.mcaplog import LogRotator
-from mrd.timing import Histogram, PhaseTimes, RxClock, peak_rss_mb, setup_realtime
-from mrd.wire.bus import BUS_GONE_ERRNOS
-from mrd.wire.codec import Reason, Sample
+from mrd.timing import Histogram, PhaseTimes, RxClock, peak_rss_mb
+from mrd.wire.bus import BUS_GONE_ERRNOS, OwnFrameFilter, TxStats, errno_of, send_frame
+from mrd.wire.frames import Reason, Sample, Status
 from service.config import SCHEMA, core_config
 from cores.control_law import FAULT_NO_AUTHORITY, FAULT_NONFINITE_ESTIMATE, FAULT_NONFINITE_INPUT
 from cores.controller import ControllerCore, SampleClock
@@ -83,7 +82,7 @@ def step_record(step: int, s, r, mode: str, timing: dict | None = None) -> dict:
          "W_hat": list(r.W) if r.W else [math.nan] * 4,
          "excitation": r.excitation, "excitation_control": r.excitation_control,
          "frozen_damper": list(r.frozen_damper), "frozen_control": list(r.frozen_control), "faults": r.faults,
-         "mode": mode, "state": "running"}
+         "mode": mode}
     if timing is not None:
         d["timing"] = timing
     return d
@@ -116,12 +115,13 @@ class Counters:
 class ControllerDaemon:
     """Bus I/O, timing, safe state and logging around one ControllerCore. Single-threaded.
 
-    `clock` is a monotonic integer-ns clock (injectable for tests). `log_sink` is an `McapLog` or None.
+    `clock` is a monotonic integer-ns clock and `wall` the wall clock the interface stamps frames in
+    (both injectable: tests, and tools/daemon_replay.py, which drives them from a log's times). `log_sink`
+    is an `McapLog` or None.
     """
 
     def __init__(self, cfg, bus, codec, log_sink=None, notifier: Notifier | None = None,
-                 clock=time.monotonic_ns, bus_name: str = "", reopen_bus=None):
-        from mrd.wire.bus import OwnFrameFilter, TxStats
+                 clock=time.monotonic_ns, bus_name: str = "", reopen_bus=None, wall=time.time_ns):
 
         self.cfg = cfg
         self.bus = bus
@@ -169,7 +169,7 @@ class ControllerDaemon:
         # timing: whole run and the current status window
         self.h_latency, self.h_compute, self.h_period = Histogram(), Histogram(), Histogram()
         self.phases = PhaseTimes(PHASES)
-        self.rx_clock = RxClock(clock)
+        self.rx_clock = RxClock(clock, wall)
         self.max_age_ns = int(round(cfg["safety.max_sample_age_ms"] * 1e6))
         self.first_rx_ns = 0                         # interface stamp of the pending first half of a sample
         self.step_index = 0
@@ -182,6 +182,11 @@ class ControllerDaemon:
         self.prev_tx_dropped = 0
         now = clock()
         self.start_ns = now
+        # log times: the loop's monotonic clock reading that each logged decision used, in wall-clock
+        # time as of start-up (a constant offset: a wall-clock step never reorders the log, and the
+        # whole-daemon replay, tools/daemon_replay.py, reads the clock back from the log exactly)
+        self.log_offset_ns = wall() - now
+        self.turn_ns = now                           # the clock reading of the current loop turn
         self.next_safe_ns = 0
         self.next_status_ns = now + self.status_period_ns
         self.next_notify_ns = now + STATUS_NOTIFY_PERIOD_NS
@@ -197,6 +202,10 @@ class ControllerDaemon:
         self.rotator = LogRotator(log_sink) if log_sink is not None else None
         stall_after, self.stall_s = cfg["debug.stall_after_s"], cfg["debug.stall_s"]
         self.stall_at_ns = now + int(stall_after * 1e9) if stall_after > 0 and self.stall_s > 0 else None
+        # the first record: when the loop's clock started (the safe-state timer counts from here); the
+        # whole-daemon replay starts its clock at this record's log time
+        self.event("info", "daemon", "start", f"controller started: law {self.law_name}, period "
+                   f"{cfg['timing.period_ms']:g} ms, sample timeout {cfg['safety.sample_timeout_ms']:g} ms")
 
     # ---------------------------------------------------------------- phases
     def receive(self, deadline_ns: int):
@@ -205,13 +214,11 @@ class ControllerDaemon:
         try:
             msg = self.bus.recv(max(left, 0) / 1e9)
         except Exception as e:  # noqa: BLE001 - any backend error: count, report, keep the loop alive
-            from mrd.wire.bus import _errno_of
-
             self.counters.recv_errors += 1
             self.digest.add("recv_error", self.clock(), text=f"{type(e).__name__}: {e}")
             self.rl.warning("recv_error", "receive failed on %s: %s (%d receive errors so far)", self.bus_name,
                             e, self.counters.recv_errors)
-            if _errno_of(e) in BUS_GONE_ERRNOS:
+            if errno_of(e) in BUS_GONE_ERRNOS:
                 self.bus_gone = True
             self.recv_error_streak += 1
             # a bad datagram costs microseconds; only a socket that keeps failing makes the loop back off
@@ -231,6 +238,7 @@ class ControllerDaemon:
         ts = getattr(msg, "timestamp", None)          # a bus plug-in's odd message object must not end the daemon
         t_if = self.rx_clock.to_mono(ts, t_rx_ns) if type(ts) is float else t_rx_ns
         ph.add(P_RECEIVE, t_rx_ns - t_if)
+        self.turn_ns = t_rx_ns
         r = self.assembler.feed(msg.arbitration_id, msg.data, msg.is_extended_id, msg.dlc)
         if r is None:                                 # first frame of a sample, waiting for its partner
             self.first_rx_ns = t_if
@@ -254,17 +262,17 @@ class ControllerDaemon:
         t_dec = clock()
         ph.add(P_DECODE, t_dec - t_rx_ns)
         t_sample = self.first_rx_ns
-        if self.max_age_ns and t_dec - t_sample > self.max_age_ns:
+        if self.max_age_ns and t_rx_ns - t_sample > self.max_age_ns:     # its age when it was received
             self.counters.rejected += 1
             self.counters.stale_samples += 1
             self.window_faults |= self.F.BAD_FRAMES
             self.rl.warning("stale", "stale sample %d: its first frame arrived %.0f us ago (limit %.0f us); "
-                            "%d stale so far", r.counter, (t_dec - t_sample) / 1e3, self.max_age_ns / 1e3,
+                            "%d stale so far", r.counter, (t_rx_ns - t_sample) / 1e3, self.max_age_ns / 1e3,
                             self.counters.stale_samples)
             if self.log is not None:
                 self.log.write("/events", {"level": "warning", "kind": "rejected_sample", "code": "stale",
-                                           "message": f"sample {r.counter}: {(t_dec - t_sample) / 1e3:.0f} us old "
-                                                      f"(limit {self.max_age_ns / 1e3:.0f} us)"}, time.time_ns())
+                                           "message": f"sample {r.counter}: {(t_rx_ns - t_sample) / 1e3:.0f} us old "
+                                                      f"(limit {self.max_age_ns / 1e3:.0f} us)"}, self.log_time())
             return
         if stuck is not None:
             self.counters.rejected += 1
@@ -291,30 +299,28 @@ class ControllerDaemon:
         if not self.log_frames:
             return
         if not rejected:
-            self.log.write("/can/rx", msg, time.time_ns())
+            self.log.write("/can/rx", msg, self.log_time())
             return
-        now = self.clock()
+        now = self.turn_ns
         if now - self.rx_log_window_ns >= 1_000_000_000:
             self.rx_log_window_ns, self.rx_log_budget = now, REJECTED_RX_LOG_PER_S
         if self.rx_log_budget <= 0:
             self.counters.rx_log_skipped += 1
             return
         self.rx_log_budget -= 1
-        self.log.write("/can/rx", msg, time.time_ns(), lossy=True)
+        self.log.write("/can/rx", msg, self.log_time(), lossy=True)
 
     def on_sample(self, s, t_rx_ns: int) -> None:
         """One control period: core step, CurrentCommand with the echoed counter, log.
 
         `t_rx_ns` is the sample's own time (monotonic ns): latency and overruns count from it."""
-        from mrd.wire.bus import send_frame
-
         ph, clock = self.phases, self.clock
         if self.last_stamp_ns is not None:
             self.h_period.add(t_rx_ns - self.last_stamp_ns)
         self.last_stamp_ns = t_rx_ns
         # the safe-state timeout counts from handling, not from the stamp: a backlog after a stall is a
         # run of valid samples, each older than the timeout, and must not flap the state per sample
-        self.last_sample_ns = clock()
+        self.last_sample_ns = self.turn_ns
         if self.state != self.S.RUNNING:
             self.set_state(self.S.RUNNING, "valid samples")
         jumps = self.assembler.stats.rejections[Reason.COUNTER_JUMP]
@@ -353,7 +359,7 @@ class ControllerDaemon:
         self.last_counter = s.counter
         self.last_result = r
         if self.log is not None:
-            wall = time.time_ns()
+            wall = t_sent + self.log_offset_ns
             w = self.log.write
             if self.log_frames:
                 w("/can/tx", sent_frame(fid, data, wall), wall)
@@ -426,22 +432,21 @@ class ControllerDaemon:
 
     def periodic(self, now: int) -> None:
         """Safe-state timer, status frames, sd_notify, GC in slack time."""
-        from mrd.wire.bus import send_frame
-
         S = self.S
+        self.turn_ns = now
         self.check_timeout(now)
         self.check_bus(now)
         self.check_foreign()
         if self.log is not None:
             rec = self.digest.take(now)
             if rec is not None:
-                self.log.write("/events", rec, time.time_ns())
+                self.log.write("/events", rec, self.log_time())
         if self.state == S.SAFE and now >= self.next_safe_ns:
             fid, data = self.codec.encode_command(self.fallback_a, self.MODE_FALLBACK, self.last_counter)
             send_frame(self.bus, fid, data, self.tx, own=self.own)
             self.counters.fallback_commands += 1
             if self.log_frames:
-                wall = time.time_ns()
+                wall = self.log_time()
                 self.log.write("/can/tx", sent_frame(fid, data, wall), wall)
             self.next_safe_ns += self.period_ns
             if now - self.next_safe_ns > self.period_ns:      # missed periods are skipped, not burst
@@ -478,6 +483,10 @@ class ControllerDaemon:
         return d
 
     # ---------------------------------------------------------------- helpers
+    def log_time(self) -> int:
+        """The log time of what the current loop turn writes (see `log_offset_ns`)."""
+        return self.turn_ns + self.log_offset_ns
+
     def faults_now(self) -> int:
         f = self.window_faults
         if self.state == self.S.SAFE:
@@ -500,15 +509,9 @@ class ControllerDaemon:
         """The log's health for STATUS=, /controller/status and the summary."""
         if self.log is None:
             return {"state": "off"}
-        st = self.log.stats()
-        return {"state": "failing" if st.error else "ok", "error": st.error, "path": st.path,
-                "written": st.written, "dropped": st.dropped, "dropped_low_priority": st.dropped_lossy,
-                "failures": st.failures, "resumed": st.resumed}
+        return log_health(self.log.stats())
 
     def send_status(self, now: int) -> None:
-        from mrd.wire.bus import send_frame
-        from mrd.wire.codec import Status
-
         faults = self.faults_now()
         r = self.last_result
         # before the first sample the initial estimates; baseline laws have no W_hat: 0 on the wire
@@ -527,7 +530,7 @@ class ControllerDaemon:
         send_frame(self.bus, fid, data, self.tx, own=self.own)
         self.counters.status_frames += 1
         if self.log is not None:
-            wall = time.time_ns()
+            wall = self.log_time()
             if self.log_frames:
                 self.log.write("/can/tx", sent_frame(fid, data, wall), wall)
             if self.counters.status_frames % 10 == 1:     # full status record at a few Hz
@@ -601,7 +604,7 @@ class ControllerDaemon:
     def event(self, level: str, kind: str, code: str, message: str) -> None:
         if self.log is not None:
             self.log.write("/events", {"level": level, "kind": kind, "code": code, "message": message,
-                                       "counters": {"samples": self.counters.samples}}, time.time_ns())
+                                       "counters": {"samples": self.counters.samples}}, self.log_time())
 
     def summary(self) -> dict:
         return {"max_rss_mb": peak_rss_mb(),
@@ -694,18 +697,20 @@ class ControllerDaemon:
 
     def shutdown(self) -> dict:
         """Send the fallback current, a Stopping status, and return the run summary."""
-        from mrd.wire.bus import send_frame
-
+        self.turn_ns = self.clock()
         self.notifier.stopping()
         self.set_state(self.S.STOPPING, "stop requested" if self.fatal is None else f"fatal: {self.fatal}")
         fid, data = self.codec.encode_command(self.fallback_a, self.MODE_FALLBACK, self.last_counter)
         send_frame(self.bus, fid, data, self.tx, own=self.own)
         try:
-            self.send_status(self.clock())
+            if self.log_frames:                       # the last command on the bus is in the log too
+                wall = self.log_time()
+                self.log.write("/can/tx", sent_frame(fid, data, wall), wall)
+            self.send_status(self.turn_ns)
             if self.log is not None:
-                rec = self.digest.take(self.clock(), force=True)
+                rec = self.digest.take(self.turn_ns, force=True)
                 if rec is not None:
-                    self.log.write("/events", rec, time.time_ns())
+                    self.log.write("/events", rec, self.log_time())
         except Exception as e:  # noqa: BLE001 - the fallback current is out; the summary must follow
             log.error("final status frame failed: %s", e)
         if self.rotator is not None:
@@ -735,7 +740,6 @@ def _main(argv: list[str]) -> int:
 
 
 def _run(args, signals) -> int:
-    from mrd.mcaplog import LogError
     from mrd.wire.codec import Codec
 
     extra = list(args.overrides)
@@ -751,69 +755,29 @@ def _run(args, signals) -> int:
         core_config(cfg)
     except ValueError as e:
         raise cli.UsageError(f"configuration: {e}") from None
-    runs.check_output_file(args.summary_json, "--summary-json")
-    setup_logging(args.log_level or "info")
-    notifier = Notifier.from_env(unset_environment=True)
     codec = Codec()
-    sink = runs.open_run_log(args.log_dir, cfg, "controller", attach_files=[codec.dbc_path],
-                             metadata={"process": PROG, "controller": cfg["controller.law"]})
-    spec = cfg["bus.spec"] or None
-    receive_ids = (codec.DAMPER_SENSORS_ID, codec.BODY_SENSORS_ID)
-    bus = runs.open_bus_for(spec, receive_ids, sink)
-    bus_name = spec or "default bus"
-    daemon = None
-    running = False
-    try:
-        rt = setup_realtime(cfg["realtime.sched_fifo"], cfg["realtime.priority"], cfg["realtime.cpu"],
-                            cfg["realtime.gc_freeze"], log, cfg["realtime.switch_interval_us"] * 1e-6)
-        daemon = ControllerDaemon(cfg, bus, codec, sink, notifier, bus_name=bus_name,
-                                  reopen_bus=lambda: runs.open_bus_for(spec, receive_ids))
-        if sink is not None:
-            sink.add_metadata("mrd.realtime", rt)
-        log.info("running %s on %s, logging to %s", cfg["controller.law"], bus_name,
-                 sink.path if sink is not None else "nowhere")
-        notifier.ready(status=f"running {cfg['controller.law']} on {bus_name}")
-        running = True
-        summary = daemon.run(lambda: signals.stop_requested, signals.take_rotate, args.max_samples)
-    except BaseException:
-        if not running and sink is not None:      # failed before the run: leave nothing behind
-            sink.discard()
-            sink = None
-        raise
-    finally:
-        gc.enable()
-        try:
-            (daemon.bus if daemon is not None else bus).shutdown()   # the daemon may have reopened it
-        except Exception:  # noqa: BLE001
-            pass
-        if sink is not None:
-            try:
-                st = sink.close()
-                log.info("log %s: %d messages, %d dropped", st.path, st.written, st.dropped)
-            except LogError as e:
-                log.error("%s", e)
-    if sink is not None:
-        summary["log"] = daemon.log_state()
-        summary["counters"]["log_dropped"] = sink.dropped
-    summary["stop_signals"] = signals.stop_count
-    lat = summary["latency_us"]
-    log.info("summary: %d samples, latency p50 %s us p99 %s us p99.9 %s us max %s us, compute p50 %s us, "
-             "%d overruns, %d rejected frames %s, %d safe-state entries",
-             summary["samples"], lat["p50_us"], lat["p99_us"], lat["p999_us"], lat["max_us"],
-             summary["compute_us"]["p50_us"], summary["counters"]["overruns"], summary["counters"]["rejected"],
-             summary["rejections"], summary["counters"]["safe_entries"])
-    log.info("loop phases (us):\n%s", PhaseTimes.format(summary["phases_us"]))
-    if args.summary_json:
-        Path(args.summary_json).write_text(json.dumps(summary, indent=2))
-    if summary["fatal"]:
-        log.error("stopped because of a fault the daemon cannot survive: %s", summary["fatal"])
-        return cli.EXIT_FAILURE
-    lg = summary.get("log", {})
-    if lg.get("failures"):
-        log.error("the log is incomplete: writing failed %d time(s) (%s), %d messages lost, resumed %d time(s)",
-                  lg["failures"], lg.get("error") or "recovered", lg.get("dropped", 0), lg.get("resumed", 0))
-        return cli.EXIT_LOG_INCOMPLETE
-    return cli.EXIT_OK
+    law = cfg["controller.law"]
+    bus_name = cfg["bus.spec"] or "default bus"
+
+    def build(bus, sink, notifier, reopen_bus):
+        d = ControllerDaemon(cfg, bus, codec, sink, notifier, bus_name=bus_name, reopen_bus=reopen_bus)
+        log.info("running %s on %s, logging to %s", law, bus_name, sink.path if sink is not None else "nowhere")
+        return d
+
+    def report(summary: dict) -> None:
+        lat, c = summary["latency_us"], summary["counters"]
+        log.info("summary: %d samples, latency p50 %s us p99 %s us p99.9 %s us max %s us, compute p50 %s us, "
+                 "%d overruns, %d rejected frames %s, %d safe-state entries",
+                 summary["samples"], lat["p50_us"], lat["p99_us"], lat["p999_us"], lat["max_us"],
+                 summary["compute_us"]["p50_us"], c["overruns"], c["rejected"], summary["rejections"],
+                 c["safe_entries"])
+
+    parts = DaemonParts(
+        log_name="controller", receive_ids=(codec.DAMPER_SENSORS_ID, codec.BODY_SENSORS_ID),
+        ready_status=f"running {law} on {bus_name}", build=build, report=report,
+        loop=lambda d, _notifier: d.run(lambda: signals.stop_requested, signals.take_rotate, args.max_samples),
+        log_kw={"metadata": {"process": PROG, "controller": law}})
+    return DaemonShell(PROG, log, args, cfg, signals).run(parts, codec)
 
 
 def main(argv: list[str] | None = None) -> None:

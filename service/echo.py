@@ -12,7 +12,8 @@ from mrd import cli
 
 def _main(argv: list[str]) -> int:
     from mrd.wire.bus import OwnFrameFilter, TxStats, open_bus, send_frame
-    from mrd.wire.codec import Codec, Sample
+    from mrd.wire.codec import Codec
+    from mrd.wire.frames import Sample
 
     p = cli.ArgumentParser(prog="mrd-echo", description=__doc__.split("\n\n")[0])
     p.add_argument("--bus", default=None, help="bus spec, as for mrd-controller")
@@ -25,7 +26,7 @@ def _main(argv: list[str]) -> int:
     stop = []
     signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
     signal.signal(signal.SIGINT, lambda *_: stop.append(1))
-    from mrd.wire.codec import Status
+    from mrd.wire.frames import Status
     n = 0
     try:
         while not stop:

@@ -11,7 +11,9 @@ from collections import deque
 
 import can
 
-from mrd.wire.codec import Codec, Sample
+from mrd.wire.codec import Codec
+
+from mrd.wire.frames import Sample
 
 
 class FakeBus:

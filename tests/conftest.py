@@ -16,6 +16,7 @@ REALTIME_TESTS = {
     "tests/test_two_process.py::test_realtime_plant_applies_each_command_at_its_arrival",
     "tests/test_daemon_systemd.py::test_controller_notify_protocol_and_watchdog_from_the_loop",
     "tests/test_rig.py::test_rig_lockstep_equals_mrd_sim",
+    "tests/test_hostile_bus.py::test_hostile_bus_against_a_running_controller",   # share of samples served under a flood
 }
 
 

@@ -34,7 +34,8 @@ import can
 
 from mrd.netns import DEFAULT_MCAST_GROUP_V4, DEFAULT_MCAST_PORT, in_private_netns
 from mrd.timing import sleep_until_ns
-from mrd.wire.codec import Codec, Sample
+from mrd.wire.codec import Codec
+from mrd.wire.frames import Sample
 
 SPEC = f"udp_multicast:{DEFAULT_MCAST_GROUP_V4}"
 EXTREME = {"PistonDisplacement": 0.45, "PistonVelocity": -4.5, "DamperForce": 14000.0}
@@ -124,7 +125,7 @@ def main(argv=None) -> int:
                 if sent["foreign_sender"] % 2:
                     fid, data = other.encode_command(1.2345, other.Mode.SKYHOOK, k % 16)
                 else:
-                    from mrd.wire.codec import Status
+                    from mrd.wire.frames import Status
                     fid, data = other.encode_status(Status(int(other.State.INIT), 0, 123.0))
                 bus.send(msg(fid, data))
             elif action == "recv_error":

@@ -302,7 +302,7 @@ def test_daemon_steps_dropped_frames_with_the_true_dt_and_replay_reproduces_it(t
     from pathlib import Path
 
     from mrd.mcaplog import read_log
-    from tools import replay as rp
+    from tools import core_replay as rp
 
     path = Path(__file__).parent / "golden" / "regenerate.py"
     spec = importlib.util.spec_from_file_location("golden_regenerate_i12", path)

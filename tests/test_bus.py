@@ -11,7 +11,8 @@ import pytest
 from mrd.netns import DEFAULT_MCAST_GROUP_V4, in_private_netns, netns_argv
 from mrd.wire.bus import (BusOpenError, BusSpec, BusSpecError, OwnFrameFilter, TxStats, open_bus,
                           parse_bus_spec, send_frame)
-from mrd.wire.codec import Codec, Sample
+from mrd.wire.codec import Codec
+from mrd.wire.frames import Sample
 
 from _netns import run_in_netns  # tests/ is on sys.path (rootdir-relative, no package)
 
@@ -169,13 +170,15 @@ def test_udp_multicast_two_processes_in_private_namespace(tmp_path):
         import json, subprocess, sys, textwrap
         from mrd.netns import in_private_netns
         from mrd.wire.bus import open_bus, send_frame, recv_foreign, OwnFrameFilter, TxStats
-        from mrd.wire.codec import Codec, Sample, Command
+        from mrd.wire.codec import Codec
+        from mrd.wire.frames import Sample, Command
         assert in_private_netns()
         N = 30
         child = textwrap.dedent("""
             import json, sys
             from mrd.wire.bus import open_bus, send_frame, recv_foreign, OwnFrameFilter, TxStats
-            from mrd.wire.codec import Codec, Sample, Command
+            from mrd.wire.codec import Codec
+            from mrd.wire.frames import Sample, Command
             c = Codec(); bus = open_bus("udp_multicast"); st = TxStats()
             own = OwnFrameFilter([c.DAMPER_SENSORS_ID, c.BODY_SENSORS_ID])
             dec = c.command_decoder(); echoes = []

@@ -11,8 +11,9 @@ from crccheck.crc import Crc8SaeJ1850
 from hypothesis import given, settings, strategies as st
 
 from mrd.wire import codec as codec_mod
-from mrd.wire.codec import (Codec, Command, DbcError, EncodeError, Reason, Rejection, Sample,
-                            Status, StatusFrame, default_dbc_path)
+from mrd.wire.codec import Codec
+from mrd.wire.frames import Command, DbcError, EncodeError, Reason, Rejection, Sample, Status, StatusFrame
+from mrd.wire.layout import default_dbc_path
 from mrd.wire.crc import CHECK_VALUE, crc8_j1850, e2e_crc
 
 CODEC = Codec()

@@ -316,7 +316,8 @@ class _FakeBus:
 def test_controller_overrun_and_state_warnings_are_rate_limited_with_a_count():
     """1000 overruns and 50 safe-state flaps in well under a second give one line per kind; the next
     line of a kind (once a second) carries how many were suppressed."""
-    from mrd.wire.codec import Codec, Sample
+    from mrd.wire.codec import Codec
+    from mrd.wire.frames import Sample
     from service.config import SCHEMA
     from service.daemon import ControllerDaemon
 
@@ -360,8 +361,11 @@ def test_daemon_logging_goes_through_the_rate_limit_filter(main, monkeypatch):
 
     from mrd.logsetup import RateLimitFilter
 
+    from daemon_shell.shell import DaemonShell
+
     mod = importlib.import_module(main)
-    src = inspect.getsource(getattr(mod, "_run", mod._main))
+    assert "DaemonShell(" in inspect.getsource(mod._run), "the daemon runs in the shared shell"
+    src = inspect.getsource(DaemonShell.run)
     call = re.search(r"setup_logging\(([^)]*)\)", src)
     assert call and "rate_limit_s" not in call.group(1), "the daemon must keep the default rate limit"
     root = logging.getLogger()

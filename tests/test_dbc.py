@@ -8,7 +8,7 @@ import warnings
 import cantools
 import pytest
 
-from mrd.wire.codec import default_dbc_path
+from mrd.wire.layout import default_dbc_path
 
 MESSAGES = {"DamperSensors", "BodySensors", "CurrentCommand", "ControllerStatus"}
 

@@ -17,7 +17,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from mrd.config import ConfigError
-from mrd.wire.codec import Codec, Command, Rejection, Sample, StatusFrame
+from mrd.wire.codec import Codec
+from mrd.wire.frames import Command, Rejection, Sample, StatusFrame
 from cores.faults import FaultInjector
 from cores.scenarios import FAULT_KINDS, ScenarioError, scenario_from_dict
 from service.config import SCHEMA, core_config

@@ -34,7 +34,8 @@ import pytest
 
 from mrd.cli import call_cli
 from mrd.config import ConfigError
-from mrd.wire.codec import Codec, Sample
+from mrd.wire.codec import Codec
+from mrd.wire.frames import Sample
 from service import daemon as daemon_mod
 from service.config import SCHEMA
 from service.daemon import ControllerDaemon

@@ -186,16 +186,16 @@ def test_foxglove_clients_during_a_lockstep_run(tmp_path):
           f"plant {res['plant']['counts']}, churn {res['churn']}")
     assert res["ok_c"] and res["ok_p"], stderr
     assert res["plant_rc"] == 0 and res["controller_rc"] == 0, stderr
-    want = {"controller": ["/controller/sample", "/controller/step"], "plant": ["/plant/truth"]}
+    want = {"controller": ["/controller/sample", "/controller/status", "/controller/step"], "plant": ["/plant/truth"]}
     for name, topics in want.items():
         r = res[name]
         assert r["error"] is None, r["error"]
         assert r["topics"] == topics and r["server"] == f"mrd-{name}", r
-        for t in topics:
-            assert r["counts"].get(t, 0) >= 50, (name, r["counts"])
+        for t in topics:   # the status record is written at about 10 Hz, the others at the 100 Hz live rate
+            assert r["counts"].get(t, 0) >= (5 if t == "/controller/status" else 50), (name, r["counts"])
         assert not r["bad"]
     step = res["controller"]["samples"]["/controller/step"][0]
-    assert {"s1", "current_cmd_a", "theta_hat", "W_hat", "excitation", "state", "timing"} <= set(step)
+    assert {"s1", "current_cmd_a", "theta_hat", "W_hat", "excitation", "mode", "timing"} <= set(step)
     # decimated: the plant's log time is sample time, so about 100 messages per second of the run
     n_truth = res["plant"]["counts"]["/plant/truth"]
     assert n_truth <= duration * 100 + 5, n_truth

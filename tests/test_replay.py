@@ -24,10 +24,14 @@ from pathlib import Path
 
 import can
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from mrd import cli
 from mrd.mcaplog import McapLog, read_log
-from tools import replay as rp
+from tools import core_replay as rp
+from tools import replay as replay_cli
+from tools.step_compare import Comparator
 
 GOLDEN_DIR = Path(__file__).resolve().parent / "golden"
 _spec = importlib.util.spec_from_file_location("golden_regenerate", GOLDEN_DIR / "regenerate.py")
@@ -43,7 +47,7 @@ def run_cli(argv: list[str]) -> tuple[int, str, str]:
 
     out, err = io.StringIO(), io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        rc = cli.call_cli(rp._main, rp.PROG, argv, stderr=err)
+        rc = cli.call_cli(replay_cli._main, replay_cli.PROG, argv, stderr=err)
     return rc, out.getvalue(), err.getvalue()
 
 
@@ -167,7 +171,7 @@ def test_one_altered_command_is_the_first_divergence(fresh_run, tmp_path):
 
 
 def test_comparator_rules():
-    c = rp.Comparator()
+    c = Comparator()
     base = {"s1": 0.5, "theta_hat": [1.0, 0.0, None], "frozen_damper": True, "faults": 0, "mode": "adaptive",
             "timing": {"t_rx_ns": 1}}
     same = {"s1": 0.5, "theta_hat": [1.0, 0.0, math.nan], "frozen_damper": True, "faults": 0, "mode": "adaptive"}
@@ -176,7 +180,7 @@ def test_comparator_rules():
     assert [d.path for d in c.diff(base, {**same, "frozen_damper": 1})] == ["frozen_damper"]
     assert [d.path for d in c.diff(base, {**same, "extra": 1})] == ["extra"]
     assert [d.path for d in c.diff(base, {**same, "theta_hat": [1.0, 0.0, 2.0]})] == ["theta_hat[2]"]
-    loose = rp.Comparator(atol=1e-6)
+    loose = Comparator(atol=1e-6)
     assert loose.diff(base, {**same, "s1": 0.5 + 1e-7}) == [] and c.diff(base, {**same, "s1": 0.5 + 1e-7})
 
 
@@ -295,3 +299,27 @@ def test_every_message_validates_against_its_stored_schema(fresh_run):
         expected = {"/controller/sample", "/controller/step", "/can/rx", "/can/tx"} if path == ctrl else \
             {"/plant/truth", "/can/rx", "/can/tx"}
         assert expected <= set(counts), counts
+
+
+# the fast path `_same_exact` is a second copy of the exact comparison, kept for replay speed: it must
+# never call a differing pair equal, and must accept the common matching records
+_scalar = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-5, 5), st.sampled_from(["a", "b"]),
+                    st.booleans(), st.none(), st.just(0.0), st.just(-0.0))
+_value = st.one_of(_scalar, st.lists(st.one_of(st.floats(allow_nan=False), st.none(), st.just(-0.0)), max_size=3),
+                   st.dictionaries(st.sampled_from(["x", "y"]), _scalar, max_size=2))
+_record = st.dictionaries(st.sampled_from(["s1", "W_hat", "mode", "step", "timing", "faults"]), _value, max_size=5)
+
+
+@settings(max_examples=400, deadline=None)
+@given(a=_record, b=_record, same=st.booleans())
+def test_the_fast_exact_path_agrees_with_the_full_diff(a, b, same):
+    import copy
+    if same:
+        b = copy.deepcopy(a)
+    c = Comparator()
+    full = c.diff(a, b, fast=False)
+    if c._same_exact(a, b):
+        assert full == [], (a, b, full)
+    if same and not full and all(type(v) in (float, int, str) or (type(v) is list and all(type(x) is float for x in v))
+                                 for k, v in a.items() if k != "timing"):
+        assert c._same_exact(a, b)          # the common records take the fast path

@@ -37,7 +37,9 @@ _SOCKETCAN = _vcan.socketcan_reason()
 if _SOCKETCAN:
     pytest.skip(f"vcan daemon tests: {_SOCKETCAN}", allow_module_level=True)
 
-from mrd.wire.codec import Codec, Sample  # noqa: E402
+from mrd.wire.codec import Codec
+
+from mrd.wire.frames import Sample  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 CODEC = Codec()

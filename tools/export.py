@@ -74,7 +74,7 @@ def dbc_text_of(log: str | os.PathLike, dbc: str | os.PathLike | None = None) ->
     for att in read_attachments(log):
         if att.name.endswith(".dbc"):
             return att.data.decode(), f"{att.name} attached to {log}"
-    from mrd.wire.codec import default_dbc_path
+    from mrd.wire.layout import default_dbc_path
     p = default_dbc_path()
     return p.read_text(), str(p)
 

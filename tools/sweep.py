@@ -449,7 +449,7 @@ def plot(rows: list[dict], metric: str, x: str, y: str, path: Path) -> Path:
 
 def replay_one(path: str) -> dict:
     """Replay one controller log and compare (a worker task): the row of the batch-replay table."""
-    from tools import replay as rp
+    from tools import core_replay as rp
 
     t0 = time.perf_counter()
     row: dict[str, Any] = {"run_id": hashlib.sha1(path.encode()).hexdigest()[:16], "log": path}

@@ -62,7 +62,7 @@ def layout() -> fl.Layout:
         plot("excitation (smallest eigenvalue)", [(f"{step}.excitation", "damper estimator"),
                                                   (f"{step}.excitation_control", "control law")]),
         fl.StateTransitionsPanel(title="controller state and mode", config=fl.StateTransitionsConfig(
-            paths=[fl.StateTransitionsSeries(value=f"{step}.state", label="state"),
+            paths=[fl.StateTransitionsSeries(value="/controller/status.state", label="state"),
                    fl.StateTransitionsSeries(value=f"{step}.mode", label="mode")])),
         proportions=[1, 1, 1, 0.6])
     timing = column(

@@ -259,7 +259,7 @@ def _drain_unfiltered(bus, limit: int = 10_000) -> None:
         pass
 
 
-def _errno_of(e: BaseException) -> int | None:
+def errno_of(e: BaseException) -> int | None:
     seen = set()
     while e is not None and id(e) not in seen:
         seen.add(id(e))
@@ -273,7 +273,7 @@ def _errno_of(e: BaseException) -> int | None:
 
 def _explain(bs: BusSpec, e: BaseException) -> str:
     """One actionable line for a failure to open `bs`."""
-    code = _errno_of(e)
+    code = errno_of(e)
     ch = bs.channel or "?"
     text = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
     if bs.interface == "socketcan":
@@ -315,7 +315,7 @@ class TxStats:
 
 
 def _is_buffer_full(e: BaseException) -> bool:
-    code = _errno_of(e)
+    code = errno_of(e)
     return code in (errno.ENOBUFS, errno.EAGAIN) or "buffer" in str(e).lower()
 
 
@@ -342,7 +342,7 @@ def send_frame(bus, arbitration_id: int, data: bytes, stats: TxStats, *,
                 stats.errors += 1
                 stats.dropped += 1
                 stats.last_error = str(e).splitlines()[0] if str(e) else type(e).__name__
-                stats.last_errno = _errno_of(e)
+                stats.last_errno = errno_of(e)
                 return False
             stats.enobufs += 1
             if attempt == max_retries:

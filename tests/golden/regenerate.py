@@ -1,7 +1,13 @@
-"""Regenerate the golden controller log `tests/golden/bump_lockstep.mcap` (and make fresh runs for tests).
+"""Regenerate the golden controller logs (and make fresh runs for tests).
 
     .venv/bin/python tests/golden/regenerate.py            # rewrites tests/golden/bump_lockstep.mcap
-    .venv/bin/python tests/golden/regenerate.py --check    # makes a fresh run and replays the golden file
+    .venv/bin/python tests/golden/regenerate.py --faults   # rewrites tests/golden/faults_lockstep.mcap
+    .venv/bin/python tests/golden/regenerate.py --check    # replays the golden files
+
+`faults_lockstep.mcap` is a lockstep run of tests/golden/faults_short.toml (every injected fault kind in
+0.6 s; the plant waits at most 20 ms for an answer that a fault prevented). Its timing decisions (safe
+state, fallback commands, stale samples) came from a real, loaded clock; the whole-daemon replay
+(`mrd-replay --daemon`, tests/test_daemon_replay.py) reproduces them from the logged times.
 
 The golden file is a 0.25 s lockstep run of the built-in `bump` scenario: the plant emulator and the
 controller daemon (default configuration) in one process over python-can's `virtual` bus, so nothing
@@ -26,13 +32,16 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 GOLDEN = Path(__file__).resolve().parent / "bump_lockstep.mcap"
+GOLDEN_FAULTS = Path(__file__).resolve().parent / "faults_lockstep.mcap"
+FAULTS_SCENARIO = Path(__file__).resolve().parent / "faults_short.toml"
+FAULTS_PLANT = ["run.lockstep_timeout_ms=20"]
 GOLDEN_DURATION_S = 0.25
 _channels = itertools.count()
 
 
 def lockstep_run(folder: str | Path, duration_s: float = GOLDEN_DURATION_S, scenario: str = "bump",
                  controller_overrides: list[str] = (), plant_log: bool = True,
-                 metadata: dict | None = None) -> tuple[Path, Path | None, list[float]]:
+                 metadata: dict | None = None, plant_overrides: list[str] = ()) -> tuple[Path, Path | None, list[float]]:
     """Run plant emulator + controller daemon in lockstep over a private `virtual` bus.
 
     Returns (controller.mcap, plant.mcap or None, the command applied over each period).
@@ -49,7 +58,7 @@ def lockstep_run(folder: str | Path, duration_s: float = GOLDEN_DURATION_S, scen
 
     folder = Path(folder)
     ccfg = CS.load(None, list(controller_overrides), {})
-    pcfg = PS.load(None, ["run.mode=lockstep", f"scenario.duration_s={duration_s}"], {})
+    pcfg = PS.load(None, ["run.mode=lockstep", f"scenario.duration_s={duration_s}", *plant_overrides], {})
     channel = f"mrd-replay-{next(_channels)}-{id(folder)}"
     bc = can.Bus(interface="virtual", channel=channel)
     bp = can.Bus(interface="virtual", channel=channel)
@@ -83,18 +92,26 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--check", action="store_true", help="do not rewrite; replay the golden file and exit with "
                     "mrd-replay's code")
-    ap.add_argument("--out", type=Path, default=GOLDEN, help=f"where to write (default {GOLDEN})")
+    ap.add_argument("--faults", action="store_true", help=f"write the faults golden ({GOLDEN_FAULTS.name})")
+    ap.add_argument("--out", type=Path, default=None, help="where to write (default: the golden file)")
     args = ap.parse_args(argv)
     from tools.replay import _main as replay_main
 
     if args.check:
-        return replay_main([str(GOLDEN)])
+        return (replay_main([str(GOLDEN)]) or replay_main(["--daemon", str(GOLDEN)])
+                or replay_main(["--daemon", str(GOLDEN_FAULTS)]))
+    out = args.out or (GOLDEN_FAULTS if args.faults else GOLDEN)
     with tempfile.TemporaryDirectory() as tmp:
-        ctrl, _, cmds = lockstep_run(tmp, GOLDEN_DURATION_S, plant_log=False,
-                                     metadata={"golden": "tests/golden/regenerate.py"})
-        shutil.copyfile(ctrl, args.out)
-    print(f"wrote {args.out} ({args.out.stat().st_size} bytes, {len(cmds)} periods)")
-    return replay_main([str(args.out)])
+        if args.faults:
+            ctrl, _, cmds = lockstep_run(tmp, 0.6, scenario=str(FAULTS_SCENARIO), plant_log=False,
+                                         plant_overrides=FAULTS_PLANT,
+                                         metadata={"golden": "tests/golden/regenerate.py --faults"})
+        else:
+            ctrl, _, cmds = lockstep_run(tmp, GOLDEN_DURATION_S, plant_log=False,
+                                         metadata={"golden": "tests/golden/regenerate.py"})
+        shutil.copyfile(ctrl, out)
+    print(f"wrote {out} ({out.stat().st_size} bytes, {len(cmds)} periods)")
+    return replay_main(["--daemon", str(out)])
 
 
 if __name__ == "__main__":

@@ -1,0 +1,119 @@
+"""The shell both daemons run in: everything around a daemon's loop that is not its own job.
+
+    mrd-controller / mrd-plant _run(args, signals):
+        cfg = load + check the process's configuration          (the daemon's own code)
+        return DaemonShell(PROG, log, args, cfg, signals).run(DaemonParts(...))
+
+`DaemonShell.run` does, in this order, and undoes on the way out:
+1. output files checked before anything starts (`--summary-json` and the process's own);
+2. logging to the journal, the sd_notify channel (READY/STATUS/WATCHDOG/STOPPING);
+3. the run's MCAP log in its run folder (daemon_shell/runs.py), then the bus (exit 3 when it cannot be
+   opened; the log made for the run is discarded, so a failed start leaves nothing behind);
+4. real-time set-up (SCHED_FIFO, CPU, GC freeze), the process's own object (`build`), READY=1;
+5. the process's loop (`loop`), which returns the run summary;
+6. GC back on, the bus shut down (the one in use: the daemon may have reopened it), the log closed;
+7. the summary: the log's health, stop signals, the process's own lines (`report`), the loop phases,
+   `--summary-json`; the exit code: 1 after a fault the daemon could not survive, 4 when its log lost
+   messages (it ran and controlled), else 0.
+"""
+from __future__ import annotations
+
+import gc
+import json
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+from daemon_shell import runs
+from mrd import cli
+from mrd.logsetup import setup_logging
+from mrd.mcaplog import LogError
+from mrd.sdnotify import Notifier
+from mrd.timing import PhaseTimes, setup_realtime
+
+
+@dataclass
+class DaemonParts:
+    """What the shell needs from one daemon."""
+
+    log_name: str                                  # the run folder's <log_name>.mcap
+    receive_ids: tuple[int, ...]                   # frame IDs the bus filter lets through
+    ready_status: str                              # STATUS= text with READY=1
+    build: Callable[..., Any]                      # build(bus, sink, notifier, reopen_bus) -> the daemon object (.bus)
+    loop: Callable[[Any, Notifier], dict]          # loop(daemon, notifier) -> run summary
+    report: Callable[[dict], None]                 # logs the process's summary lines
+    log_kw: dict = field(default_factory=dict)     # more open_run_log arguments (metadata, attachments, scenario)
+    outputs: tuple[tuple[str | None, str], ...] = ()   # (path, option) of more output files to check first
+    after: Callable[[Any, dict], None] | None = None   # after(daemon, summary): the process's own output files
+
+
+def log_health(st) -> dict:
+    """The closed log's health for the summary (also what /controller/status says while it runs)."""
+    return {"state": "failing" if st.error else "ok", "error": st.error, "path": st.path,
+            "written": st.written, "dropped": st.dropped, "dropped_low_priority": st.dropped_lossy,
+            "failures": st.failures, "resumed": st.resumed}
+
+
+class DaemonShell:
+    def __init__(self, prog: str, log: logging.Logger, args, cfg, signals: cli.ShutdownSignals) -> None:
+        self.prog, self.log, self.args, self.cfg, self.signals = prog, log, args, cfg, signals
+
+    def run(self, parts: DaemonParts, codec) -> int:
+        args, cfg, log = self.args, self.cfg, self.log
+        runs.check_output_file(args.summary_json, "--summary-json")
+        for path, option in parts.outputs:
+            runs.check_output_file(path, option)
+        setup_logging(args.log_level or "info")
+        notifier = Notifier.from_env(unset_environment=True)
+        sink = runs.open_run_log(args.log_dir, cfg, parts.log_name, attach_files=[codec.dbc_path], **parts.log_kw)
+        spec = cfg["bus.spec"] or None
+        bus = runs.open_bus_for(spec, parts.receive_ids, sink)
+        daemon = None
+        running = False
+        log_st = None
+        try:
+            rt = setup_realtime(cfg["realtime.sched_fifo"], cfg["realtime.priority"], cfg["realtime.cpu"],
+                                cfg["realtime.gc_freeze"], log, cfg["realtime.switch_interval_us"] * 1e-6)
+            daemon = parts.build(bus, sink, notifier, lambda: runs.open_bus_for(spec, parts.receive_ids))
+            if sink is not None:
+                sink.add_metadata("mrd.realtime", rt)
+            notifier.ready(status=parts.ready_status)
+            running = True
+            summary = parts.loop(daemon, notifier)
+        except BaseException:
+            if not running and sink is not None:      # failed before the run: leave nothing behind
+                sink.discard()
+                sink = None
+            raise
+        finally:
+            gc.enable()
+            try:
+                (daemon.bus if daemon is not None else bus).shutdown()   # the daemon may have reopened it
+            except Exception:  # noqa: BLE001
+                pass
+            if sink is not None:
+                try:
+                    log_st = sink.close()
+                    log.info("log %s: %d messages, %d dropped", log_st.path, log_st.written, log_st.dropped)
+                except LogError as e:
+                    log.error("%s", e)
+        if log_st is not None:
+            summary["log"] = log_health(log_st)
+            if "counters" in summary:
+                summary["counters"]["log_dropped"] = log_st.dropped
+        summary["stop_signals"] = self.signals.stop_count
+        parts.report(summary)
+        log.info("loop phases (us):\n%s", PhaseTimes.format(summary["phases_us"]))
+        if args.summary_json:
+            Path(args.summary_json).write_text(json.dumps(summary, indent=2))
+        if parts.after is not None:
+            parts.after(daemon, summary)
+        if summary.get("fatal"):
+            log.error("stopped because of a fault the daemon cannot survive: %s", summary["fatal"])
+            return cli.EXIT_FAILURE
+        if log_st is not None and log_st.failures:
+            log.error("the log is incomplete: writing failed %d time(s) (%s), %d messages lost, resumed %d time(s)",
+                      log_st.failures, log_st.error or "recovered", log_st.dropped, log_st.resumed)
+            return cli.EXIT_LOG_INCOMPLETE
+        return cli.EXIT_OK

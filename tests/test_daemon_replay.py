@@ -1,0 +1,141 @@
+"""Whole-daemon replay (tools/daemon_replay.py, `mrd-replay --daemon`): the faults golden log replays
+through the controller daemon's whole frame path, and an altered frame diverges exactly there."""
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+from tools import daemon_replay as dr
+from tools.replay import _main as replay_main
+
+GOLDEN = Path(__file__).parent / "golden"
+FAULTS = GOLDEN / "faults_lockstep.mcap"
+sys.path.insert(0, str(GOLDEN))
+
+
+def _rewrite(src: Path, dst: Path, edit) -> None:
+    """Copy an MCAP record for record; `edit(topic, index_in_topic, dict) -> dict | None` may change a message."""
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    with open(src, "rb") as f, open(dst, "wb") as g:
+        r = make_reader(f)
+        summary = r.get_summary()
+        w = Writer(g)
+        w.start()
+        schemas = {s.id: w.register_schema(s.name, s.encoding, s.data) for s in summary.schemas.values()}
+        chans = {c.id: w.register_channel(c.topic, c.message_encoding, schemas.get(c.schema_id, 0), c.metadata)
+                 for c in summary.channels.values()}
+        for a in r.iter_attachments():
+            w.add_attachment(a.create_time, a.log_time, a.name, a.media_type, a.data)
+        for m in r.iter_metadata():
+            w.add_metadata(m.name, m.metadata)
+        seen: dict[str, int] = {}
+        for _, ch, msg in r.iter_messages(log_time_order=False):
+            i = seen.get(ch.topic, 0)
+            seen[ch.topic] = i + 1
+            data = msg.data
+            new = edit(ch.topic, i, json.loads(data))
+            if new is not None:
+                data = json.dumps(new).encode()
+            w.add_message(chans[ch.id], msg.log_time, data, msg.publish_time, msg.sequence)
+        w.finish()
+
+
+def test_the_faults_golden_replays_through_the_whole_daemon():
+    res = dr.daemon_replay(FAULTS)
+    assert res.ok, res.first.text() if res.first else res.differing
+    assert res.notes == [] and not res.truncated
+    # the golden exercises what the core replay cannot see: rejected frames, the safe state, fallback
+    # commands and the status frames (each compared, not just counted)
+    assert res.frames > 1000
+    assert all(res.outputs[k] > 0 for k in dr.KINDS), res.outputs
+    assert res.outputs["command"] > res.outputs["step"]          # fallback commands beyond the answers
+    counts = _last_counts(FAULTS)
+    for reason in ("rx_bad_crc", "rx_counter_jump", "rx_out_of_range", "rx_unknown_id"):
+        assert counts.get(reason, 0) > 0, (reason, counts)
+    assert counts["stuck_samples"] > 0 and counts["safe_entries"] > 0
+
+
+def _last_counts(path: Path) -> dict:
+    from mrd.mcaplog import iter_messages
+    last = {}
+    for m in iter_messages(path, ["/controller/status"]):
+        last = m[2]["counters"]
+    return last
+
+
+def test_cli_exit_codes(tmp_path, capsys):
+    from mrd import cli
+    assert cli.call_cli(replay_main, "mrd-replay", ["--daemon", str(FAULTS)]) == 0
+    assert "whole daemon" in capsys.readouterr().out
+    assert cli.call_cli(replay_main, "mrd-replay", ["--daemon", "--set", "adaptive.K=1", str(FAULTS)]) == 2
+    assert "what-if" in capsys.readouterr().err
+    summary = tmp_path / "s.json"
+    assert cli.call_cli(replay_main, "mrd-replay", ["--daemon", "--summary-json", str(summary), str(FAULTS)]) == 0
+    d = json.loads(summary.read_text())
+    assert d["ok"] is True and d["outputs"]["status"] > 0
+
+
+def test_one_altered_frame_diverges_at_that_frame(tmp_path):
+    """The CRC of one frame that completed a valid sample is broken: the replayed daemon rejects it,
+    so its command is missing, and the first divergence names that input frame."""
+    steps = _frames_completing_steps(FAULTS)
+    k = steps[len(steps) // 2]                                  # a frame in mid-run, answered in the log
+
+    def flip(topic, i, d):
+        if topic == "/can/rx" and i == k:
+            b = bytearray.fromhex(d["data"])
+            b[7] ^= 0x5A                                          # the CRC byte (dbc: CRC 56|8)
+            d["data"] = b.hex()
+            return d
+        return None
+
+    bad = tmp_path / "altered.mcap"
+    _rewrite(FAULTS, bad, flip)
+    res = dr.daemon_replay(bad)
+    assert not res.ok
+    assert res.first.after_rx - 1 == k, res.first.text()
+    assert res.first.kind in ("command", "step")
+    # and the unaltered copy made the same way matches (the rewrite itself changes nothing)
+    same = tmp_path / "copy.mcap"
+    _rewrite(FAULTS, same, lambda *a: None)
+    assert dr.daemon_replay(same).ok
+
+
+def _frames_completing_steps(path: Path) -> list[int]:
+    """Indexes of the /can/rx frames right before a /controller/step record (the frame that completed it)."""
+    from mrd.mcaplog import iter_messages
+    out, n_rx, last = [], 0, None
+    for m in iter_messages(path, ["/can/rx", "/controller/step"]):
+        if m[0] == "/can/rx":
+            last, n_rx = n_rx, n_rx + 1
+        elif last is not None:
+            out.append(last)
+            last = None
+    return out
+
+
+def test_a_fresh_lockstep_run_replays(tmp_path):
+    from regenerate import lockstep_run
+    ctrl, _, _ = lockstep_run(tmp_path, 0.1, scenario="bump", plant_log=False)
+    res = dr.daemon_replay(ctrl)
+    assert res.ok, res.first.text() if res.first else res.differing
+    assert res.outputs["step"] == 101
+
+
+def test_a_log_without_frames_is_a_clear_error(tmp_path):
+    from mrd import cli
+    from regenerate import lockstep_run
+    ctrl, _, _ = lockstep_run(tmp_path, 0.05, scenario="bump", plant_log=False,
+                              controller_overrides=["log.frames=false"])
+    with pytest.raises(cli.InputError, match="no /can/rx frames.*log.frames"):
+        dr.daemon_replay(ctrl)
+
+
+def test_a_log_from_before_the_start_record_says_so():
+    res = dr.daemon_replay(GOLDEN / "bump_lockstep.mcap")
+    assert any("no daemon start record" in n for n in res.notes)

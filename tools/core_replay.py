@@ -1,0 +1,323 @@
+"""The core replay engine of `mrd-replay` (contract in `tools/replay.py`): the logged samples through a
+fresh `ControllerCore`, each step compared with its logged record, or a what-if run written to MCAP."""
+from __future__ import annotations
+
+import collections
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterable
+
+from mrd import cli, logschemas
+from mrd.wire.frames import Sample
+from tools.step_compare import Comparator, Divergence
+
+PROG = "mrd-replay"
+SAMPLE_TOPIC = "/controller/sample"
+STEP_TOPIC = "/controller/step"
+SAMPLE_FIELDS = Sample.__slots__            # the daemon logs samples field for field (mrd.logschemas SAMPLE)
+PROGRESS_PERIOD_S = 1.0
+
+
+def sample_from_dict(d: dict) -> Sample:
+    """The wire Sample the daemon stepped, rebuilt from its `/controller/sample` record (null -> NaN).
+    Raises ValueError naming the missing field."""
+    try:
+        c = int(d["counter"])
+        vals = [math.nan if d[k] is None else float(d[k]) for k in SAMPLE_FIELDS[1:]]
+    except KeyError as e:
+        raise ValueError(f"sample record without field {e.args[0]!r}") from None
+    return Sample(c, *vals)
+
+
+
+@dataclass
+class WhatIfStats:
+    """Replayed vs logged outputs of a what-if run (commands in A, s1 in m/s)."""
+    steps: int = 0
+    cmd_sq_diff: float = 0.0
+    cmd_max_abs_diff: float = 0.0
+    cmd_max_diff_step: int = -1
+    cmd_steps_differing: int = 0
+    cmd_sq_logged: float = 0.0
+    cmd_sq_replayed: float = 0.0
+    s1_sq_diff: float = 0.0
+    final_logged: dict = field(default_factory=dict)
+    final_replayed: dict = field(default_factory=dict)
+
+    def add(self, step: int, logged: dict, replayed: dict) -> None:
+        a, b = logged.get("current_cmd_a"), replayed["current_cmd_a"]
+        self.steps += 1
+        if isinstance(a, (int, float)) and math.isfinite(b):
+            d = b - a
+            self.cmd_sq_diff += d * d
+            self.cmd_sq_logged += a * a
+            self.cmd_sq_replayed += b * b
+            if d != 0:
+                self.cmd_steps_differing += 1
+            if abs(d) > self.cmd_max_abs_diff:
+                self.cmd_max_abs_diff, self.cmd_max_diff_step = abs(d), step
+        s1a, s1b = logged.get("s1"), replayed["s1"]
+        if isinstance(s1a, (int, float)) and math.isfinite(s1b):
+            self.s1_sq_diff += (s1b - s1a) ** 2
+        self.final_logged, self.final_replayed = logged, replayed
+
+    def as_dict(self) -> dict:
+        n = max(self.steps, 1)
+        fin = lambda r: {k: r.get(k) for k in ("step", "current_cmd_a", "theta_hat", "W_hat")}  # noqa: E731
+        return {"steps": self.steps,
+                "current_cmd_rms_diff_a": math.sqrt(self.cmd_sq_diff / n),
+                "current_cmd_max_abs_diff_a": self.cmd_max_abs_diff,
+                "current_cmd_max_diff_step": self.cmd_max_diff_step,
+                "current_cmd_steps_differing": self.cmd_steps_differing,
+                "current_cmd_rms_logged_a": math.sqrt(self.cmd_sq_logged / n),
+                "current_cmd_rms_replayed_a": math.sqrt(self.cmd_sq_replayed / n),
+                "s1_rms_diff_mps": math.sqrt(self.s1_sq_diff / n),
+                "final_logged": fin(self.final_logged), "final_replayed": fin(self.final_replayed)}
+
+
+@dataclass
+class ReplayResult:
+    path: str
+    law: str = ""
+    dt_s: float = 0.0
+    steps: int = 0                      # steps replayed (and compared)
+    differing_steps: int = 0
+    field_counts: dict = field(default_factory=dict)   # field -> steps where it differs
+    first: Divergence | None = None
+    truncated: bool = False
+    truncation_error: str | None = None
+    gap: str | None = None              # why the comparison stopped before the end of the readable log
+    unpaired_samples: int = 0           # samples with no step record after them (cut at the end)
+    elapsed_s: float = 0.0
+    overrides: list[str] = field(default_factory=list)
+    whatif: WhatIfStats | None = None
+    out_path: str | None = None
+
+    @property
+    def matched(self) -> bool:
+        return self.differing_steps == 0
+
+    @property
+    def steps_per_s(self) -> float:
+        return self.steps / self.elapsed_s if self.elapsed_s > 0 else math.inf
+
+    @property
+    def realtime_factor(self) -> float:
+        return self.steps * self.dt_s / self.elapsed_s if self.elapsed_s > 0 else math.inf
+
+    def as_dict(self) -> dict:
+        d = {"path": self.path, "law": self.law, "dt_s": self.dt_s, "steps": self.steps, "matched": self.matched,
+             "differing_steps": self.differing_steps, "field_counts": self.field_counts,
+             "truncated": self.truncated, "truncation_error": self.truncation_error, "gap": self.gap,
+             "elapsed_s": self.elapsed_s, "steps_per_s": self.steps_per_s, "realtime_factor": self.realtime_factor,
+             "overrides": self.overrides, "out_path": self.out_path}
+        if self.first is not None:
+            d["first_divergence"] = {"step": self.first.step, "counter": self.first.counter,
+                                     "fields": [[x.path, x.logged, x.replayed] for x in self.first.diffs]}
+        if self.whatif is not None:
+            d["whatif"] = self.whatif.as_dict()
+        return d
+
+
+def _count_steps(path: Path) -> int | None:
+    """Number of /controller/step messages from the file's summary (complete files only), else None."""
+    try:
+        from mcap.reader import make_reader
+        with open(path, "rb") as f:
+            s = make_reader(f).get_summary()
+        if s is None or s.statistics is None:
+            return None
+        ids = [cid for cid, ch in s.channels.items() if ch.topic == STEP_TOPIC]
+        return sum(s.statistics.channel_message_counts.get(i, 0) for i in ids)
+    except Exception:  # noqa: BLE001 - a cut file has no summary: progress then shows counts only
+        return None
+
+
+def load_logged_config(data: bytes, path: Path, overrides: list[str]):
+    """(logged Config, effective Config after overrides) from a config.json attachment. Raises UserError."""
+    from service.config import SCHEMA, migrate_logged_config
+
+    try:
+        d = json.loads(data)
+    except ValueError as e:
+        raise cli.InputError(f"{path}: the config.json attachment is not JSON ({e})") from None
+    cfg = SCHEMA.load_dict(migrate_logged_config(d), origin=f"config.json of {path.name}")
+    eff = cfg.with_overrides(overrides) if overrides else cfg
+    return cfg, eff
+
+
+def replay(path: str | Path, overrides: Iterable[str] = (), comparator: Comparator | None = None,
+           context: int = 3, out_path: str | Path | None = None,
+           progress: Callable[[int, int | None, float], None] | None = None) -> ReplayResult:
+    """Replay the controller log `path`; see the module docstring. Raises cli.UserError for unusable input.
+
+    With `overrides` (KEY=VALUE strings) it is a what-if run: no divergence is recorded; when
+    `out_path` is given the replayed steps go to a new MCAP there.
+    """
+    from mcap.records import Attachment, Metadata
+
+    from mrd.mcaplog import LogError, LogReadReport, iter_messages
+    from service.config import core_config
+    from cores.controller import ControllerCore
+    from service.daemon import step_record
+
+    path = Path(path)
+    overrides = list(overrides)
+    whatif = bool(overrides)
+    comparator = comparator or Comparator()
+    res = ReplayResult(str(path), overrides=overrides)
+    rep = LogReadReport()
+    attachments: list[Any] = []
+    metadata: dict[str, dict] = {}
+
+    def side(rec: Any) -> None:
+        if isinstance(rec, Attachment):
+            attachments.append(rec)
+        elif isinstance(rec, Metadata):
+            metadata[rec.name] = dict(rec.metadata)
+
+    try:
+        msgs = iter_messages(path, (SAMPLE_TOPIC, STEP_TOPIC), report=rep, on_record=side)
+    except LogError as e:
+        raise cli.InputError(str(e)) from None
+    expected = _count_steps(path) if progress is not None else None
+
+    core = None
+    writer = None
+    stats = WhatIfStats() if whatif else None
+    history: collections.deque = collections.deque(maxlen=max(context, 0))
+    pending = None
+    law = ""
+    dt_s = 0.0
+    diff = comparator.diff
+    t_start = time.perf_counter()
+    t_progress = t_start + PROGRESS_PERIOD_S
+    n = 0
+    try:
+        for m in msgs:
+            if m[0] == SAMPLE_TOPIC:
+                if pending is not None:
+                    res.gap = (f"sample counter {pending[2].get('counter')} (log time {pending[1]} ns) has no step "
+                               "record: messages are missing from the log (dropped by a full log queue?)")
+                    break
+                pending = m
+                continue
+            rec = logschemas.migrate_step(m[2])
+            if core is None:
+                cfg_att = [a for a in attachments if a.name == "config.json"]
+                if not cfg_att:
+                    raise cli.InputError(f"{path} has no config.json attachment: it was not written by "
+                                         "mrd-controller (or the attachment was lost); cannot rebuild the controller")
+                cfg, eff = load_logged_config(bytes(cfg_att[-1].data), path, overrides)
+                try:
+                    core = ControllerCore(core_config(eff))
+                except ValueError as e:
+                    raise cli.UsageError(f"configuration: {e}") from None
+                law = eff["controller.law"]
+                dt_s = eff["timing.period_ms"] * 1e-3
+                res.law, res.dt_s = law, dt_s
+                first = rec.get("step")
+                if first != 0:
+                    raise cli.InputError(f"{path} starts at step {first}, not 0 (a file continued after a log "
+                                         "rotation?): the controller's state at that step is not in it; replay "
+                                         "the run's first file")
+                if whatif and out_path is not None:
+                    writer = _WhatIfWriter(Path(out_path), path, eff, overrides, attachments, metadata)
+            if pending is None or pending[2].get("counter") != rec.get("counter") or rec.get("step") != n:
+                res.gap = (f"step record {rec.get('step')} (counter {rec.get('counter')}) does not follow its sample "
+                           f"(expected step {n} right after its /controller/sample): messages are missing from the log")
+                break
+            sd = pending[2]
+            try:
+                s = sample_from_dict(sd)
+            except ValueError as e:
+                raise cli.InputError(f"{path}: step {n}: {e}") from None
+            # the core's time input as the daemon derived it from the counters (older logs: the period)
+            sdt = sd.get("dt_s")
+            r = core.step(float(sdt) if isinstance(sdt, (int, float)) else dt_s, s, bool(sd.get("restart", False)))
+            out = step_record(n, s, r, law)
+            if whatif:
+                stats.add(n, rec, out)
+                if writer is not None:
+                    writer.write(pending, out, m[1])
+            else:
+                d = diff(rec, out)
+                if d:
+                    res.differing_steps += 1
+                    for x in d:
+                        key = x.path.split("[")[0]
+                        res.field_counts[key] = res.field_counts.get(key, 0) + 1
+                    if res.first is None:
+                        res.first = Divergence(n, s.counter, m[1], d, sd, list(history))
+                if context:
+                    history.append((n, s.counter, rec, out))
+            pending = None
+            n += 1
+            if progress is not None and not n & 1023:
+                now = time.perf_counter()
+                if now >= t_progress:
+                    progress(n, expected, now - t_start)
+                    t_progress = now + PROGRESS_PERIOD_S
+    finally:
+        res.steps = n
+        res.elapsed_s = time.perf_counter() - t_start
+        if writer is not None:
+            res.out_path = str(writer.path)
+            writer.close(stats)
+    res.truncated = rep.truncated or rep.damaged
+    res.truncation_error = "; ".join(x for x in (rep.error, rep.damage_text() if rep.damaged else None) if x) or None
+    res.unpaired_samples = 1 if pending is not None and res.gap is None else 0
+    res.whatif = stats
+    if core is None:
+        if rep.topics.get("/plant/truth"):
+            raise cli.InputError(f"{path} is a plant log (it has /plant/truth and no controller samples): mrd-replay "
+                                 "compares controller logs; --to-bus plays a plant log onto a bus")
+        what = "readable " if rep.truncated else ""
+        hint = (f" (the file is truncated: {rep.error})" if rep.truncated else
+                "; was it written with log.enabled and a controller that received valid samples?")
+        raise cli.InputError(f"{path} has no {what}/controller/sample + /controller/step records to replay{hint}")
+    return res
+
+
+class _WhatIfWriter:
+    """The what-if MCAP: logged samples, replayed steps at the original log times, modified config."""
+
+    def __init__(self, out: Path, src: Path, cfg, overrides: list[str], attachments, metadata: dict):
+        from mrd.mcaplog import LogError, McapLog
+
+        if out.resolve() == src.resolve():
+            raise cli.UsageError(f"--out {out} is the input file: choose another name")
+        run = metadata.get("mrd.run", {})
+        try:
+            self.log = McapLog(out.parent, out.name, overwrite=True, on_full="block", config=cfg.as_dict(),
+                               attachments=[(a.name, bytes(a.data), a.media_type) for a in attachments
+                                            if a.name != "config.json"],
+                               run_id=f"{run.get('run_id') or src.stem}.whatif", scenario=run.get("scenario") or None,
+                               metadata={"process": PROG, "whatif_of": str(src), "whatif_overrides": " ".join(overrides),
+                                         "source_run_id": run.get("run_id", ""),
+                                         "source_start_time": run.get("start_time", "")})
+        except LogError as e:
+            raise cli.InputError(str(e)) from None
+        self.path = self.log.path
+        self.overrides = overrides
+        self.src = src
+        self.last_t = 0
+
+    def write(self, sample_msg, step: dict, t_ns: int) -> None:
+        self.log.write(SAMPLE_TOPIC, sample_msg[2], sample_msg[1])
+        self.log.write(STEP_TOPIC, step, t_ns)
+        self.last_t = t_ns
+
+    def close(self, stats: WhatIfStats | None) -> None:
+        s = stats.as_dict() if stats is not None else {}
+        flat = {k: json.dumps(v) if isinstance(v, (dict, list)) else v for k, v in s.items()}
+        self.log.add_metadata("mrd.whatif", {"source": str(self.src), "overrides": " ".join(self.overrides), **flat})
+        self.log.write("/events", {"level": "info", "kind": "whatif", "code": "WHATIF_SUMMARY",
+                                   "message": f"what-if replay of {self.src.name} with {' '.join(self.overrides)}: "
+                                              f"command RMS difference {s.get('current_cmd_rms_diff_a', 0):.6g} A, "
+                                              f"max {s.get('current_cmd_max_abs_diff_a', 0):.6g} A",
+                                   "counters": {"steps": s.get("steps", 0)}}, self.last_t)
+        self.log.close()
