@@ -324,12 +324,12 @@ def test_daemon_steps_dropped_frames_with_the_true_dt_and_replay_reproduces_it(t
 
 
 def test_report_shows_the_drifting_truth_and_the_regulation_table(tmp_path):
-    from tools import report
+    from tools import report, rig_metrics, run_data
 
     sc = load_scenario("drift", 12.0)
-    runs = {c: report.RunData.from_sim(run(sc, CoreConfig(controller=c))) for c in ("adaptive-ce", "frozen")}
-    results = {c: report.run_metrics(r) for c, r in runs.items()}
-    table = report.format_regulation_table(results)
+    runs = {c: run_data.RunData.from_sim(run(sc, CoreConfig(controller=c))) for c in ("adaptive-ce", "frozen")}
+    results = {c: rig_metrics.run_metrics(r) for c, r in runs.items()}
+    table = rig_metrics.format_regulation_table(results)
     rows = {ln.split()[0]: ln.split() for ln in table.splitlines()[3:-1]}
     assert set(rows) == {"adaptive-ce", "frozen"}
     assert float(rows["adaptive-ce"][1]) == pytest.approx(results["adaptive-ce"]["rms_s1_mps"], abs=1e-4)

@@ -594,8 +594,8 @@ def test_12_a_run_whose_controller_failed_is_not_a_result(tmp_path, monkeypatch)
         return {"controller": controller, "plant_rc": 0, "controller_rc": 1 if controller == "adaptive" else 0,
                 "wall_s": 1.0, "controller_cpu_s": None, "controller_stderr": ["boom"]}
     monkeypatch.setattr(rig, "run_one", fake_run_one)
-    monkeypatch.setattr("tools.report.load_run", lambda folder: {"folder": folder})
-    monkeypatch.setattr("tools.report.run_metrics", lambda run: {"peak_body_displacement_m": 0.0892})
+    monkeypatch.setattr("tools.run_data.load_run", lambda folder: {"folder": folder})
+    monkeypatch.setattr("tools.rig_metrics.run_metrics", lambda run: {"peak_body_displacement_m": 0.0892})
     monkeypatch.setattr("tools.report.write_report", lambda *a, **kw: tmp_path / "report.html")
     rc = call_cli(rig._main, "mrd-rig", ["--logs", str(tmp_path), "--run-id", "r", "--bus", "virtual:x",
                                          "--controllers", "adaptive,passive", "--json"])

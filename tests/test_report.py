@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tools import report
+from tools import figures, report, rig_metrics, run_data
 from mrd.mcaplog import McapLog
 from mrd.params import G_MPS2, PAPER
 from tools.sim import metrics, run
@@ -39,13 +39,13 @@ PLANT_SUMMARY = {
 }
 
 
-def synthetic_run(name: str = "adaptive", n: int = 2001, with_W: bool = True) -> report.RunData:
+def synthetic_run(name: str = "adaptive", n: int = 2001, with_W: bool = True) -> run_data.RunData:
     """2 s at 1 kHz with known extremes: z_s = 0.05 sin(2 pi t), acc = 3 sin(2 pi t), etc."""
     t = np.arange(n) * 1e-3
     w = np.sin(2 * np.pi * t)
     theta = np.tile([400.0, 900.0, 620.79], (n, 1))
     W = np.tile([-30.0, -5.0, -1.5, -0.7], (n, 1)) if with_W else np.full((n, 4), np.nan)
-    return report.RunData(name, np.arange(n), t, 0.05 * w, 3.0 * w, 0.06 * w, 0.4 * np.cos(2 * np.pi * t),
+    return run_data.RunData(name, np.arange(n), t, 0.05 * w, 3.0 * w, 0.06 * w, 0.4 * np.cos(2 * np.pi * t),
                           1000 * w, 3237.0 * w, 0.0 * t, np.full(n, 1.0), np.full(n, 1.2), theta, W,
                           controller_summary=CONTROLLER_SUMMARY, plant_summary=PLANT_SUMMARY)
 
@@ -53,7 +53,7 @@ def synthetic_run(name: str = "adaptive", n: int = 2001, with_W: bool = True) ->
 # ------------------------------------------------------------------------------------------------ metrics
 
 def test_metrics_of_synthetic_run_have_known_values():
-    m = report.run_metrics(synthetic_run())
+    m = rig_metrics.run_metrics(synthetic_run())
     assert set(m) == set(metrics(synthetic_run().series(), PAPER)) | EXTRA_KEYS
     assert m["peak_body_displacement_m"] == pytest.approx(0.05, rel=1e-6)
     assert m["rms_body_acceleration_mps2"] == pytest.approx(3.0 / math.sqrt(2), rel=1e-3)
@@ -73,26 +73,26 @@ def test_metrics_without_summaries_fall_back_to_logged_latency_and_none():
     r = synthetic_run(with_W=False)
     r.controller_summary = r.plant_summary = None
     r.latency_ns = np.array([100e3, 200e3, np.nan, 300e3])
-    m = report.run_metrics(r)
+    m = rig_metrics.run_metrics(r)
     assert m["latency_us"]["p50_us"] == 200.0 and m["latency_us"]["max_us"] == 300.0
-    assert m["round_trip_us"] == dict.fromkeys(report.PERCENTILE_KEYS)
+    assert m["round_trip_us"] == dict.fromkeys(rig_metrics.PERCENTILE_KEYS)
     assert m["late_share"] is None and m["faults_seen"] is None and m["faults_injected"] is None
     assert m["control_estimate"] == []
 
 
 def test_metrics_of_a_run_without_plant_data_are_nan_not_an_error():
     r = synthetic_run()
-    empty = report.RunData("adaptive", *(np.empty(0),) * 11, np.empty((0, 3)), np.empty((0, 4)),
+    empty = run_data.RunData("adaptive", *(np.empty(0),) * 11, np.empty((0, 3)), np.empty((0, 4)),
                            controller_summary={"final_estimates": {"theta_hat": [1.0, 2.0, 3.0], "W_hat": None}})
-    m = report.run_metrics(empty)
+    m = rig_metrics.run_metrics(empty)
     assert math.isnan(m["peak_body_displacement_m"]) and math.isnan(m["max_travel_ratio"])
     assert m["damper_estimate"] == {"y_I": 1.0, "c0": 2.0, "k0": 3.0}
-    assert set(m) == set(report.run_metrics(r))
+    assert set(m) == set(rig_metrics.run_metrics(r))
 
 
 def test_metrics_of_a_sim_run_equal_the_sims_own():
     res = run(load_scenario("bump", 0.5), CoreConfig(controller="adaptive"))
-    m = report.run_metrics(report.RunData.from_sim(res))
+    m = rig_metrics.run_metrics(run_data.RunData.from_sim(res))
 
     def same(a, b, where):
         if isinstance(b, dict):
@@ -111,12 +111,12 @@ def test_align_steps_unwraps_the_counter():
     samples = [0, 1, 2, 5, 15, 16, 17, 40, 41]
     counters = [s % 16 for s in samples]
     # without log times the 23-sample gap (17 -> 40) reads as 7
-    assert list(report.align_steps(counters)) == [0, 1, 2, 5, 15, 16, 17, 24, 25]
+    assert list(run_data.align_steps(counters)) == [0, 1, 2, 5, 15, 16, 17, 24, 25]
     # with real-time log times (one period per sample) it is counted in whole counter turns
     times = [5_000_000 + s * 1_000_000 + 30_000 for s in samples]
-    assert list(report.align_steps(counters, times)) == samples
+    assert list(run_data.align_steps(counters, times)) == samples
     # an explicit sample field wins
-    assert list(report.align_steps([7, 8, 9], None, [107, 108, None])) == [107, 108, 109]
+    assert list(run_data.align_steps([7, 8, 9], None, [107, 108, None])) == [107, 108, 109]
 
 
 # ------------------------------------------------------------------------------------------------ MCAP logs
@@ -160,7 +160,7 @@ def test_load_run_reads_back_the_logged_run(tmp_path, bump_adaptive):
     gap = set(range(100, 105)) | set(range(200, 230))        # 5 and 30 unanswered samples
     d = tmp_path / "adaptive"
     write_logs(d, res, skip_steps=gap)
-    r = report.load_run(d)
+    r = run_data.load_run(d)
     s = res.series
     assert r.missing == [] and r.controller == "adaptive" and r.steps == len(s.t_s) - len(gap)
     np.testing.assert_allclose(r.t_s, s.t_s)
@@ -172,7 +172,7 @@ def test_load_run_reads_back_the_logged_run(tmp_path, bump_adaptive):
     np.testing.assert_allclose(r.theta_hat[ok], s.theta[ok])
     np.testing.assert_allclose(r.W_hat[ok], s.W[ok])
     np.testing.assert_allclose(r.theta_hat[229], s.theta[199])
-    m = report.run_metrics(r)
+    m = rig_metrics.run_metrics(r)
     for k in ("peak_body_displacement_m", "max_tyre_load_ratio", "damper_estimate", "control_estimate"):
         assert m[k] == pytest.approx(res.metrics[k]), k
 
@@ -184,33 +184,33 @@ def test_load_run_reports_missing_and_truncated_files(tmp_path, bump_adaptive):
     p = d / "plant.mcap"
     data = p.read_bytes()
     p.write_bytes(data[: int(len(data) * 0.6)])
-    r = report.load_run(d)
+    r = run_data.load_run(d)
     text = " | ".join(r.missing)
     assert "truncated" in text and "controller.mcap is missing" in text and "plant-summary.json is missing" in text
     assert 0 < r.n < len(bump_adaptive.series.t_s)
     assert not r.has_damper_estimates and np.isnan(r.theta_hat).all()
-    m = report.run_metrics(r)
+    m = rig_metrics.run_metrics(r)
     assert m["faults_seen"] is None and math.isfinite(m["peak_body_displacement_m"])
-    nothing = report.load_run(tmp_path / "absent")
+    nothing = run_data.load_run(tmp_path / "absent")
     assert nothing.n == 0 and any("does not exist" in x for x in nothing.missing)
 
 
 # ------------------------------------------------------------------------------------------------ table
 
 def test_table_has_every_controller_and_fits_100_columns():
-    runs = {c: synthetic_run(c, with_W=c in ("adaptive", "gradient")) for c in report.CONTROLLER_ORDER}
-    results = {c: report.run_metrics(r) for c, r in runs.items()}
+    runs = {c: synthetic_run(c, with_W=c in ("adaptive", "gradient")) for c in run_data.CONTROLLER_ORDER}
+    results = {c: rig_metrics.run_metrics(r) for c, r in runs.items()}
     results["broken"] = {"error": "ValueError: no data", "plant_exit": 1}
-    t = report.format_table(results)
+    t = rig_metrics.format_table(results)
     lines = t.splitlines()
     assert max(len(x) for x in lines) <= 100
-    for c in list(report.CONTROLLER_ORDER) + ["broken"]:
+    for c in list(run_data.CONTROLLER_ORDER) + ["broken"]:
         assert any(x.startswith(c) for x in lines), c
     row = next(x for x in lines if x.startswith("adaptive")).split()
     assert row[1] == "0.0500" and row[5] == "-12.48" and row[6] == "+11.00" and row[7] == "+0.000" and row[8] == "-0.7000"
     assert row[9:] == ["81.5", "240.0", "7/1"]
     assert next(x for x in lines if x.startswith("passive")).split()[8] == "n/a"
-    assert report._pct(-99.99984, 7).strip() == "-100.0" and report._pct(9.9996, 7).strip() == "+10.00"
+    assert rig_metrics._pct(-99.99984, 7).strip() == "-100.0" and rig_metrics._pct(9.9996, 7).strip() == "+10.00"
     assert "ValueError: no data" in t
 
 
@@ -228,17 +228,17 @@ def _png_ok(path: Path) -> tuple[int, int]:
 
 def test_write_report_references_every_png_and_each_is_an_image(tmp_path, bump_adaptive):
     sc = load_scenario("bump", 0.6)
-    runs = {"adaptive": report.RunData.from_sim(bump_adaptive)}
+    runs = {"adaptive": run_data.RunData.from_sim(bump_adaptive)}
     for c in ("gradient", "passive", "skyhook"):
-        runs[c] = report.RunData.from_sim(run(sc, CoreConfig(controller=c)))
-    results = {c: report.run_metrics(r) for c, r in runs.items()}
+        runs[c] = run_data.RunData.from_sim(run(sc, CoreConfig(controller=c)))
+    results = {c: rig_metrics.run_metrics(r) for c, r in runs.items()}
     notes = ["transport: udp_multicast, latency floor 60 us (mrd-echo)"]
     path = report.write_report(tmp_path, results, runs, "bump", notes)
     assert path == tmp_path / "report.html"
     page = path.read_text()
     refs = re.findall(r"<img src='([^']+)'", page)
     pngs = sorted(p.name for p in tmp_path.glob("*.png"))
-    assert sorted(refs) == pngs and len(pngs) == len(report.FIGURES)
+    assert sorted(refs) == pngs and len(pngs) == len(figures.FIGURES)
     for p in pngs:
         _png_ok(tmp_path / p)
     for c in runs:
@@ -253,10 +253,10 @@ def test_write_report_references_every_png_and_each_is_an_image(tmp_path, bump_a
 
 def test_figures_are_skipped_with_a_note_when_data_is_absent(tmp_path):
     runs = {"passive": synthetic_run("passive", with_W=False)}
-    figs = {f.name: f for f in report.make_figures(runs, tmp_path)}
+    figs = {f.name: f for f in figures.make_figures(runs, tmp_path)}
     assert figs["control_estimates"].path is None and "no run has control-law estimates" in figs["control_estimates"].note
     assert figs["fig5_body_displacement"].path.exists()
-    none = {f.name: f for f in report.make_figures({}, tmp_path / "empty")}
+    none = {f.name: f for f in figures.make_figures({}, tmp_path / "empty")}
     assert none["fig2_force_velocity_model"].path.exists()      # the model alone needs no run
     assert all(f.path is None and f.note.startswith("skipped") for n, f in none.items()
                if n != "fig2_force_velocity_model")
@@ -265,9 +265,9 @@ def test_figures_are_skipped_with_a_note_when_data_is_absent(tmp_path):
 
 
 def test_fig2_loops_open_with_current():
-    z, v = report.case1_motion()
-    f0 = report.model_force_n(PAPER, 0.0, z, v)
-    f2 = report.model_force_n(PAPER, 2.0, z, v)
+    z, v = figures.case1_motion()
+    f0 = figures.model_force_n(PAPER, 0.0, z, v)
+    f2 = figures.model_force_n(PAPER, 2.0, z, v)
     i = np.argmin(np.abs(v))                                 # at v = 0 the 2 A loop adds y_I I tanh(k1 z)
     assert f2[i] - f0[i] == pytest.approx(2 * 457.04 * math.tanh(10.54 * z[i]), rel=1e-9)
     assert np.ptp(f2) > np.ptp(f0) + 1500

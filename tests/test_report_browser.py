@@ -22,7 +22,8 @@ from pathlib import Path
 
 import pytest
 
-from tools import report
+from tools import figures as figmod
+from tools import report, rig_metrics, run_data
 from tools.sim import run
 from cores.scenarios import load_scenario
 from cores.controller import CoreConfig
@@ -91,9 +92,9 @@ class DevTools:
 def rig_report(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("browser_report")
     sc = load_scenario("bump", 0.6)
-    runs = {c: report.RunData.from_sim(run(sc, CoreConfig(controller=c)))
+    runs = {c: run_data.RunData.from_sim(run(sc, CoreConfig(controller=c)))
             for c in ("adaptive", "gradient", "passive", "skyhook")}
-    results = {c: report.run_metrics(r) for c, r in runs.items()}
+    results = {c: rig_metrics.run_metrics(r) for c, r in runs.items()}
     # the widest cells a rig run produces: full timing and fault counts
     for m in results.values():
         m["latency_us"] = {"p50_us": 1234.5, "p99_us": 12345.6, "p999_us": 23456.7, "max_us": 123456.7}
@@ -164,7 +165,7 @@ def test_report_in_headless_chromium(rig_report, tmp_path):
             proc.kill()
     assert not errors, errors
     imgs = probe["images"]
-    assert sorted(i["src"] for i in imgs) == figures and len(figures) == len(report.FIGURES), imgs
+    assert sorted(i["src"] for i in imgs) == figures and len(figures) == len(figmod.FIGURES), imgs
     bad = [i for i in imgs if not (i["complete"] and i["w"] > 0)]
     assert not bad, f"images not loaded: {bad}"
     assert all(i["shown"] <= probe["viewport"] for i in imgs), imgs

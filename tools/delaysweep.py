@@ -68,9 +68,9 @@ def format_table(sweep: dict[str, dict[float, dict]]) -> str:
 
 
 def write_figure(sweep: dict[str, dict[float, dict]], path: Path, scenario: str, mode: str) -> Path:
-    from tools.report import _figure, _save, color_of
+    from tools.figures import color_of, new_figure, save_figure
 
-    fig, axs = _figure(2, 2, height=6.0, sharex=True)
+    fig, axs = new_figure(2, 2, height=6.0, sharex=True)
     names = list(sweep)
     for ax, (key, title, unit, _) in zip(axs.flat, FIGURES):
         for ctl, by_delay in sweep.items():
@@ -82,7 +82,7 @@ def write_figure(sweep: dict[str, dict[float, dict]], path: Path, scenario: str,
         ax.set_xlabel("extra transport delay (ms)")
     axs[0][0].legend(fontsize="small")
     fig.suptitle(f"{scenario}, {mode}: closed-loop figures against the command's transport delay")
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def write(run_dir: Path, sweep: dict[str, dict[float, dict]], scenario: str, mode: str,

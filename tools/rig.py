@@ -241,7 +241,7 @@ def _main(argv: list[str]) -> int:
         if o["plant_rc"] != 0 or o["controller_rc"] != 0:
             say(f"{PROG}: {c}: plant exit {o['plant_rc']}, controller exit {o['controller_rc']}"
                 + (f"; controller said: {' | '.join(o['controller_stderr'])}" if o["controller_stderr"] else ""))
-    from tools import report
+    from tools import report, rig_metrics, run_data
     results, runs = {}, {}
     for c in ctls:
         o = outcomes[c]
@@ -253,9 +253,9 @@ def _main(argv: list[str]) -> int:
                           + (f" ({said})" if said else "")}
         else:
             try:
-                run = report.load_run(run_dir / c)
+                run = run_data.load_run(run_dir / c)
                 runs[c] = run
-                m = report.run_metrics(run)
+                m = rig_metrics.run_metrics(run)
             except Exception as e:  # noqa: BLE001 - one broken run must not hide the others
                 m = {"error": f"{type(e).__name__}: {e}"}
         m.update(plant_exit=o["plant_rc"], controller_exit=o["controller_rc"], wall_s=round(o["wall_s"], 2),
@@ -274,15 +274,15 @@ def _main(argv: list[str]) -> int:
     if args.json:
         print(json.dumps(results, default=str))
     else:
-        print(report.format_table(results))
-        print(report.format_regulation_table(results))
+        print(rig_metrics.format_table(results))
+        print(rig_metrics.format_regulation_table(results))
     failed = [c for c, o in outcomes.items() if o["plant_rc"] != 0 or o["controller_rc"] != 0]
     return cli.EXIT_FAILURE if failed else cli.EXIT_OK
 
 
 def _delay_sweep(args, ctls: list[str], delays: list[float], spec: str, run_dir: Path, scenario: str, say) -> int:
     """Every controller at every delay; the table, figure and JSON of `tools.delaysweep`."""
-    from tools import delaysweep, report
+    from tools import delaysweep, rig_metrics, run_data
 
     sweep: dict[str, dict[float, dict]] = {c: {} for c in ctls}
     failed = []
@@ -295,7 +295,7 @@ def _delay_sweep(args, ctls: list[str], delays: list[float], spec: str, run_dir:
             o = run_one(c, args.scenario, spec, args.mode, out, args.duration, args.set_controller,
                         [*args.set_plant, f"run.command_delay_ms={d:g}"], quiet=args.quiet or args.json)
             try:
-                m = report.run_metrics(report.load_run(out))
+                m = rig_metrics.run_metrics(run_data.load_run(out))
             except Exception as e:  # noqa: BLE001 - one broken run must not hide the others
                 m = {"error": f"{type(e).__name__}: {e}"}
             m.update(plant_exit=o["plant_rc"], controller_exit=o["controller_rc"], extra_delay_ms=d)
