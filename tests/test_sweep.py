@@ -18,6 +18,8 @@ import pyarrow.parquet as pq
 import pytest
 
 from tools import sweep as sw
+from tools import sweep_engine as sw_engine
+from tools import sweep_runs as sw_runs
 
 GOLDEN = Path(__file__).resolve().parent / "golden" / "bump_lockstep.mcap"
 GRID = {"adaptive.K": [20, 40, 80], "scenario.road.speed_kmh": [30.0, 45.0]}
@@ -25,7 +27,7 @@ VOLATILE = ("wall_s", "engine")
 
 
 def specs24():
-    return sw.expand(["bump"], ["adaptive", "skyhook"], dict(GRID, **{"scenario.duration_s": [0.3]}), seeds=2)
+    return sw_runs.expand(["bump"], ["adaptive", "skyhook"], dict(GRID, **{"scenario.duration_s": [0.3]}), seeds=2)
 
 
 def rows(path: Path) -> list[dict]:
@@ -37,9 +39,9 @@ def rows(path: Path) -> list[dict]:
 def test_same_rows_through_the_process_pool_and_dask(tmp_path):
     specs = specs24()
     assert len(specs) == 24 and len({s.run_id for s in specs}) == 24
-    _, ran = sw.sweep(specs, tmp_path / "local.parquet", "local", workers=2)
+    _, ran = sw_engine.sweep(specs, tmp_path / "local.parquet", "local", workers=2)
     assert ran == 24
-    _, ran = sw.sweep(specs, tmp_path / "dask.parquet", "dask", workers=2)
+    _, ran = sw_engine.sweep(specs, tmp_path / "dask.parquet", "dask", workers=2)
     assert ran == 24
     a, b = rows(tmp_path / "local.parquet"), rows(tmp_path / "dask.parquet")
     for r in a + b:
@@ -53,7 +55,7 @@ def test_same_rows_through_the_process_pool_and_dask(tmp_path):
 
 @pytest.mark.slow
 def test_killing_a_dask_worker_mid_sweep_still_completes(tmp_path):
-    specs = sw.expand(["bump"], ["adaptive"], {"adaptive.K": [10, 20, 30, 40, 50, 60], "scenario.duration_s": [1.5]},
+    specs = sw_runs.expand(["bump"], ["adaptive"], {"adaptive.K": [10, 20, 30, 40, 50, 60], "scenario.duration_s": [1.5]},
                       seeds=4)
     pids = {}
     killed = []
@@ -67,7 +69,7 @@ def test_killing_a_dask_worker_mid_sweep_still_completes(tmp_path):
             os.kill(victim, signal.SIGKILL)
             killed.append(victim)
 
-    s, ran = sw.sweep(specs, tmp_path / "k.parquet", "dask", workers=2, progress=progress, on_client=on_client)
+    s, ran = sw_engine.sweep(specs, tmp_path / "k.parquet", "dask", workers=2, progress=progress, on_client=on_client)
     assert killed and ran == 24
     r = rows(tmp_path / "k.parquet")
     assert len(r) == 24 and all(x["status"] == "ok" for x in r)
@@ -85,17 +87,17 @@ def test_interrupted_sweep_resumes_with_only_the_missing_runs(tmp_path):
             raise Stop
 
     with pytest.raises(Stop):
-        sw.sweep(specs, out, "local", workers=2, progress=stop_after_7)
+        sw_engine.sweep(specs, out, "local", workers=2, progress=stop_after_7)
     have = len(pq.read_table(out))
     assert 7 <= have < 24                       # what finished before the interruption is kept
-    _, ran = sw.sweep(specs, out, "local", workers=2)
+    _, ran = sw_engine.sweep(specs, out, "local", workers=2)
     assert ran == 24 - have and len(rows(out)) == 24
-    _, ran = sw.sweep(specs, out, "local", workers=2)
+    _, ran = sw_engine.sweep(specs, out, "local", workers=2)
     assert ran == 0
 
 
 def test_a_failed_run_is_a_row_with_its_error():
-    row = sw.run_one(sw.RunSpec("bump", "adaptive", 1, (("adaptive.K", "not-a-number"),)))
+    row = sw_runs.run_one(sw_runs.RunSpec("bump", "adaptive", 1, (("adaptive.K", "not-a-number"),)))
     assert row["status"] == "failed" and "adaptive.K" in row["error"] and row["run_id"]
 
 
@@ -204,7 +206,7 @@ def test_huge_grid_is_refused_quickly(tmp_path):
     import time as _t
     t0 = _t.perf_counter()
     with pytest.raises(sw.cli.UsageError, match="narrow"):
-        sw.check_size(["bump"], ["adaptive"], {f"adaptive.k{i}": list(range(100)) for i in range(5)}, 1)
+        sw_runs.check_size(["bump"], ["adaptive"], {f"adaptive.k{i}": list(range(100)) for i in range(5)}, 1)
     assert _t.perf_counter() - t0 < 1.0
 
 
@@ -244,15 +246,15 @@ def test_a_scenario_file_edited_between_runs_is_run_again(tmp_path):
     f = tmp_path / "my.toml"
     f.write_text('description = "x"\nduration_s = 0.2\n[road]\nkind = "bump"\nheight_m = 0.05\nlength_m = 2.0\n'
                  'speed_kmh = 30.0\n')
-    a = sw.expand([str(f)], ["adaptive"], {}, 1)[0].run_id
+    a = sw_runs.expand([str(f)], ["adaptive"], {}, 1)[0].run_id
     f.write_text(f.read_text().replace("0.05", "0.08"))
-    b = sw.expand([str(f)], ["adaptive"], {}, 1)[0].run_id
+    b = sw_runs.expand([str(f)], ["adaptive"], {}, 1)[0].run_id
     assert a != b
-    assert sw.expand(["bump"], ["adaptive"], {}, 1)[0].run_id == sw.RunSpec("bump", "adaptive", 1, ()).run_id
+    assert sw_runs.expand(["bump"], ["adaptive"], {}, 1)[0].run_id == sw_runs.RunSpec("bump", "adaptive", 1, ()).run_id
 
 
 def test_no_null_dict_columns_in_the_table():
-    row = sw.run_one(sw.RunSpec("drift", "adaptive", 1, (("scenario.duration_s", 0.2),)))
+    row = sw_runs.run_one(sw_runs.RunSpec("drift", "adaptive", 1, (("scenario.duration_s", 0.2),)))
     assert row["status"] == "ok", row["error"]
     assert "damper_tracking" not in row and "damper_timeline" not in row
 
@@ -267,7 +269,7 @@ def test_interrupt_cancels_the_queued_runs(tmp_path):
         raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
-        sw.local_map(_touch_slowly, items, 1, stop)
+        sw_engine.local_map(_touch_slowly, items, 1, stop)
     assert len(list(marks.iterdir())) < 10
 
 
@@ -279,15 +281,15 @@ def _touch_slowly(path):
 
 
 def test_controller_name_case_and_spaces_are_forgiven():
-    s = sw.expand(["bump"], [" Skyhook "], {}, 1)
+    s = sw_runs.expand(["bump"], [" Skyhook "], {}, 1)
     assert s[0].controller == "skyhook"
 
 
 def test_unreachable_dask_scheduler_is_a_usage_error_and_writes_nothing(tmp_path, monkeypatch):
-    monkeypatch.setattr(sw, "DASK_CONNECT_TIMEOUT_S", 1.0)
+    monkeypatch.setattr(sw_engine, "DASK_CONNECT_TIMEOUT_S", 1.0)
     out = tmp_path / "o.parquet"
     with pytest.raises(sw.cli.UsageError, match="cannot reach the Dask scheduler"):
-        sw.sweep(sw.expand(["bump"], ["adaptive"], {"scenario.duration_s": [0.2]}, 1), out, "dask", workers=1,
+        sw_engine.sweep(sw_runs.expand(["bump"], ["adaptive"], {"scenario.duration_s": [0.2]}, 1), out, "dask", workers=1,
                  address="tcp://127.0.0.1:1")
     assert not out.exists()
 
@@ -298,5 +300,5 @@ def test_the_pool_is_no_larger_than_the_runs(tmp_path):
     marks.mkdir()
     got = []
     t0 = _t.perf_counter()
-    sw.local_map(_touch_slowly, [str(marks / "a"), str(marks / "b")], 1024, got.append)
+    sw_engine.local_map(_touch_slowly, [str(marks / "a"), str(marks / "b")], 1024, got.append)
     assert len(got) == 2 and _t.perf_counter() - t0 < 30.0
