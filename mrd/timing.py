@@ -3,8 +3,8 @@
 `Histogram` records durations in integer nanoseconds into fixed bins (1 us up to 2 ms, 10 us up to
 20 ms, one overflow bin; the exact maximum is kept), so recording is O(1) with no allocation and
 percentiles are read off at status or exit time. `reset()` is one C-level copy of a shared zero buffer
-(about 0.7 us for the 30 KB of bins, measured; the Python loop it replaces took 150-255 us inside the
-daemon's once-a-second housekeeping). `PhaseTimes` keeps one Histogram per named loop phase, so the
+(`bench/bench_timing.py` prints its cost beside the other instruments'; the Python loop over the
+bins it replaced stalled the daemon's once-a-second housekeeping by 150-255 us, issue 13). `PhaseTimes` keeps one Histogram per named loop phase, so the
 exit summary shows where a loop's time goes and the next stall is visible. `sleep_until_ns` sleeps on an absolute monotonic
 deadline and spins the last `spin_ns` (SPEC section 9: deadlines are integer ns advanced by the period,
 never a fixed sleep after the work).
@@ -105,7 +105,7 @@ class Histogram:
 class PhaseTimes:
     """Durations of a loop's named phases, one `Histogram` each (integer ns in, us out).
 
-    Real-time safe: `add(i, ns)` is one list index and one `Histogram.add` (about 0.2 us). Phases are
+    Real-time safe: `add(i, ns)` is one list index and one `Histogram.add` (cost: bench/bench_timing.py). Phases are
     addressed by index (`PhaseTimes.index(name)` once at set-up) so the loop does no dict lookups.
     """
 
