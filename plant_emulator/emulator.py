@@ -22,19 +22,13 @@ sample is due; the loop's phases are timed (`PHASES`, `phases_us` in the exit su
 """
 from __future__ import annotations
 
-import argparse
 import gc
 import heapq
-import json
 import logging
-import sys
 import time
-from pathlib import Path
 
-from mrd import cli
 
 from daemon_shell import runs
-from daemon_shell.shell import DaemonParts, DaemonShell
 from mrd.config import Param, Schema
 from mrd.logschemas import TOPIC_PLANT_COMMAND, sent_frame
 from mrd.mcaplog import LogRotator
@@ -46,7 +40,7 @@ from mrd.wire.quantize import SensorWire
 from mrd.wire.bus import BUS_GONE_ERRNOS, OwnFrameFilter, TxStats, recv_foreign, send_frame
 from cores.actuation import CommandSchedule
 from cores.faults import FaultInjector
-from cores.scenarios import BUILTIN, ScenarioError, load_scenario
+from cores.scenarios import BUILTIN
 
 log = logging.getLogger("mrd.plant")
 PROG = "mrd-plant"
@@ -472,92 +466,3 @@ class PlantEmulator:
                                       {k: getattr(self.decoder.status, k) for k in self.decoder.status.__slots__}),
                 "faults_injected": self.faults.counts.as_dict(), "tx": {"sent": self.tx.sent, "dropped": self.tx.dropped,
                                                                         "enobufs": self.tx.enobufs}}
-
-
-def build_parser() -> argparse.ArgumentParser:
-    p = cli.ArgumentParser(prog=PROG, description="Quarter-car plant emulator for the MR-damper rig: emits "
-                                "DamperSensors/BodySensors every period and applies CurrentCommand.")
-    p.add_argument("--scenario", default=None, help="built-in scenario or TOML file (overrides scenario.name)")
-    p.add_argument("--mode", default=None, choices=("realtime", "lockstep"), help="overrides run.mode")
-    p.add_argument("--duration", type=float, default=None, metavar="S", help="overrides scenario.duration_s")
-    p.add_argument("--bus", default=None, help="bus spec (overrides bus.spec)")
-    p.add_argument("--log-dir", default=None, help="folder for plant.mcap (overrides log.folder/log.run_id)")
-    p.add_argument("--summary-json", default=None, help="write the exit summary (timing, faults) as JSON here")
-    p.add_argument("--commands-out", default=None, help="write the applied command of every period as JSON here")
-    p.add_argument("--progress", action="store_true", help="progress on stderr")
-    cli.add_common_options(p)
-    return p
-
-
-def _main(argv: list[str]) -> int:
-    return cli.run_daemon(build_parser().parse_args(argv), _run)
-
-
-def _run(args, signals) -> int:
-    from mrd.wire.codec import Codec
-
-    over = list(args.overrides)
-    for flag, key in ((args.scenario, "scenario.name"), (args.mode, "run.mode"), (args.duration, "scenario.duration_s"),
-                      (args.bus, "bus.spec")):
-        if flag is not None:
-            over.append(f"{key}={flag}")
-    args.overrides = over
-    cfg = cli.load_config(args, SCHEMA)
-    if cli.print_config_if_asked(args, cfg):
-        return cli.EXIT_OK
-    try:
-        scenario = load_scenario(cfg["scenario.name"])
-    except ScenarioError as e:
-        raise cli.InputError(f"scenario.name: {e}") from None
-    codec = Codec()
-    params = scenario.make_plant().p
-    bus_name = cfg["bus.spec"] or "default bus"
-
-    def build(bus, sink, notifier, reopen_bus):
-        return PlantEmulator(cfg, scenario, bus, codec, sink, notifier, reopen_bus=reopen_bus,
-                             keep_commands=bool(args.commands_out))
-
-    def loop(emu: PlantEmulator, notifier) -> dict:
-        if not emu.wait_for_controller(cfg["run.wait_for_controller_s"], lambda: signals.stop_requested):
-            log.warning("no ControllerStatus within %.1f s; starting anyway", cfg["run.wait_for_controller_s"])
-        log.info("playing %s (%d samples, %s) on %s", scenario.name, emu.n_samples, cfg["run.mode"], bus_name)
-        notifier.status(f"playing {scenario.name}")
-        tty = sys.stderr.isatty()
-        step = max(1, emu.n_samples // (20 if tty else 4))
-
-        def prog(k, n):
-            if k % step < 500:                            # run() reports every 500 samples
-                print(f"{chr(13) if tty else ''}{PROG}: {scenario.name} {100 * k / n:5.1f} %",
-                      end="" if tty else "\n", file=sys.stderr, flush=True)
-        summary = emu.run(lambda: signals.stop_requested, prog if args.progress else None, signals.take_rotate)
-        if args.progress and tty:
-            print(file=sys.stderr)
-        notifier.stopping()
-        return summary
-
-    def report(summary: dict) -> None:
-        rtt = summary["round_trip_us"]
-        log.info("summary: %d samples, round trip p50 %s us p99 %s us max %s us, %d late, %d missing, faults %s",
-                 summary["samples"], rtt["p50_us"], rtt["p99_us"], rtt["max_us"], summary["late_commands"],
-                 summary["missing_commands"], {k: v for k, v in summary["faults_injected"].items() if v})
-
-    def after(emu: PlantEmulator, summary: dict) -> None:
-        if args.commands_out:
-            Path(args.commands_out).write_text(json.dumps(emu.commands_seq))
-
-    parts = DaemonParts(
-        log_name="plant", receive_ids=(codec.CURRENT_COMMAND_ID, codec.CONTROLLER_STATUS_ID),
-        ready_status=f"waiting for the controller on {bus_name}", build=build, loop=loop, report=report,
-        after=after, outputs=((args.commands_out, "--commands-out"),),
-        log_kw={"scenario": scenario.name, "metadata": {"process": PROG, "mode": cfg["run.mode"]},
-                "attachments": [("scenario.json", json.dumps(scenario.as_dict(), indent=2), "application/json"),
-                                ("plant_params.json", json.dumps(params.as_dict(), indent=2), "application/json")]})
-    return DaemonShell(PROG, log, args, cfg, signals).run(parts, codec)
-
-
-def main(argv: list[str] | None = None) -> None:
-    cli.run_cli(_main, PROG, argv)
-
-
-if __name__ == "__main__":
-    main()

@@ -8,5 +8,5 @@ from __future__ import annotations
 def main() -> None:
     from mrd import cli
     cli.install_early()
-    from plant_emulator.emulator import main as daemon_main
+    from plant_emulator.main import main as daemon_main
     daemon_main()

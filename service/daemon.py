@@ -33,7 +33,6 @@ further than the plant can move since the last one (`RateCheck`, DBC PlausibleRa
 """
 from __future__ import annotations
 
-import argparse
 import gc
 import logging
 import math
@@ -42,19 +41,18 @@ import traceback
 from dataclasses import dataclass
 from pathlib import Path
 
-from mrd import cli
 
-from daemon_shell.shell import DaemonParts, DaemonShell, log_health
 from mrd.logschemas import sent_frame
 from mrd.logsetup import RateLimitedLogger
 from mrd.sdnotify import Notifier
 from mrd.mcaplog import LogRotator
-from mrd.timing import Histogram, PhaseTimes, RxClock, peak_rss_mb
+from mrd.timing import Histogram, PhaseTimes, RxClock
 from mrd.wire.bus import BUS_GONE_ERRNOS, OwnFrameFilter, TxStats, errno_of, send_frame
-from mrd.wire.frames import Reason, Sample, Status
-from service.config import SCHEMA, core_config
+from mrd.wire.frames import Reason, Sample
+from service.config import core_config
 from cores.control_law import FAULT_NO_AUTHORITY, FAULT_NONFINITE_ESTIMATE, FAULT_NONFINITE_INPUT
 from cores.controller import ControllerCore, SampleClock
+from service.status import StatusReports
 from cores.plausibility import RateCheck, RejectionDigest, StuckDetector
 
 log = logging.getLogger("mrd.controller")
@@ -112,7 +110,7 @@ class Counters:
     rx_log_skipped: int = 0
 
 
-class ControllerDaemon:
+class ControllerDaemon(StatusReports):
     """Bus I/O, timing, safe state and logging around one ControllerCore. Single-threaded.
 
     `clock` is a monotonic integer-ns clock and `wall` the wall clock the interface stamps frames in
@@ -487,110 +485,6 @@ class ControllerDaemon:
         """The log time of what the current loop turn writes (see `log_offset_ns`)."""
         return self.turn_ns + self.log_offset_ns
 
-    def faults_now(self) -> int:
-        f = self.window_faults
-        if self.state == self.S.SAFE:
-            f |= self.F.SAMPLE_TIMEOUT
-        rej = self.assembler.stats.rejected
-        if rej != self.prev_rejected:
-            f |= self.F.BAD_FRAMES
-        if self.tx.dropped != self.prev_tx_dropped:
-            f |= self.F.TX_ERROR
-        if self.window_foreign:
-            f |= self.F.FOREIGN_SENDER
-        if self.log_failing():
-            f |= self.F.LOG_FAILURE
-        return int(f)
-
-    def log_failing(self) -> bool:
-        return self.log is not None and self.log.failing
-
-    def log_state(self) -> dict:
-        """The log's health for STATUS=, /controller/status and the summary."""
-        if self.log is None:
-            return {"state": "off"}
-        return log_health(self.log.stats())
-
-    def send_status(self, now: int) -> None:
-        faults = self.faults_now()
-        r = self.last_result
-        # before the first sample the initial estimates; baseline laws have no W_hat: 0 on the wire
-        # (receivers reject non-finite status values, so NaN is never sent)
-        if r is None:
-            law, est = self.core.law, self.core.estimator
-            theta, W, exc = tuple(est.theta), tuple(getattr(law, "W", ())), 0.0
-        else:
-            theta, W, exc = r.theta, r.W, r.excitation
-        fin = lambda v: v if math.isfinite(v) else 0.0  # noqa: E731
-        tn = self.timing_now
-        st = Status(int(self.state), faults, fin(exc), tuple(fin(v) for v in W) if W else (0.0,) * 4,
-                    tuple(fin(v) for v in theta), tn["latency_p99_us"] or 0.0, tn["compute_p99_us"] or 0.0,
-                    float(self.counters.overruns))
-        fid, data = self.codec.encode_status(st)
-        send_frame(self.bus, fid, data, self.tx, own=self.own)
-        self.counters.status_frames += 1
-        if self.log is not None:
-            wall = self.log_time()
-            if self.log_frames:
-                self.log.write("/can/tx", sent_frame(fid, data, wall), wall)
-            if self.counters.status_frames % 10 == 1:     # full status record at a few Hz
-                self.log.write("/controller/status", {
-                    "state": self.S(self.state).name.lower(), "faults": faults,
-                    "timing": dict(self.timing_now),
-                    "counters": self.counter_dict(), "log": self.log_state()}, wall)
-        self.window_faults = 0
-        self.window_foreign = False
-        self.prev_rejected = self.assembler.stats.rejected
-        self.prev_tx_dropped = self.tx.dropped
-
-    def counter_dict(self) -> dict:
-        c = vars(self.counters).copy()
-        c.update({f"rx_{k.value}": v for k, v in self.assembler.stats.rejections.items()})
-        c.update(tx_sent=self.tx.sent, tx_dropped=self.tx.dropped, tx_enobufs=self.tx.enobufs,
-                 tx_errors=self.tx.errors,
-                 lost_frames=self.assembler.stats.lost_frames)
-        if self.log is not None:
-            c["log_dropped"] = self.log.dropped
-        return c
-
-    def rejection_counts(self) -> dict:
-        """Rejected frames and samples by reason (codec reasons plus the daemon's own checks)."""
-        r = {k.value: v for k, v in self.assembler.stats.rejections.items() if v}
-        for k, v in (("stuck_sensor", self.counters.stuck_samples),
-                     ("implausible_change", self.counters.implausible_samples),
-                     ("foreign_sender", self.own.foreign), ("recv_error", self.counters.recv_errors)):
-            if v:
-                r[k] = v
-        return r
-
-    def update_timing_figures(self) -> None:
-        """Once a second: the latency of the samples since the last update and the run's compute p99,
-        for STATUS=, the ControllerStatus timing slots and the /controller/status record."""
-        n = self.n_latency
-        self.timing_now = {
-            "samples": n.count,
-            "latency_p50_us": n.percentile_us(0.5) if n.count else None,
-            "latency_p99_us": n.percentile_us(0.99) if n.count else None,
-            "latency_max_us": n.max_ns / 1e3 if n.count else None,
-            "compute_p99_us": self.h_compute.percentile_us(0.99) if self.h_compute.count else None,
-        }
-
-    def status_line(self) -> str:
-        """The STATUS= text: state, counters and the latency of the samples since the previous one."""
-        t, c = self.timing_now, self.counters
-        if t["samples"]:
-            lat = (f"last {t['samples']} latency p50 {t['latency_p50_us']:.0f} us p99 {t['latency_p99_us']:.0f} us "
-                   f"max {t['latency_max_us']:.0f} us")
-        else:
-            lat = "no samples lately"
-        if self.log is None:
-            logs = "log off"
-        else:
-            err = self.log.stats().error
-            logs = f"log FAILING ({err}; retrying)" if err else "log ok"
-        return (f"{self.S(self.state).name.lower()}: {c.samples} samples, {lat}, {c.overruns} overruns, "
-                f"{c.rejected} rejected frames, {c.safe_entries} safe-state entries, {logs}")
-
     def set_state(self, new, why: str) -> None:
         old = self.state
         self.state = new
@@ -605,19 +499,6 @@ class ControllerDaemon:
         if self.log is not None:
             self.log.write("/events", {"level": level, "kind": kind, "code": code, "message": message,
                                        "counters": {"samples": self.counters.samples}}, self.log_time())
-
-    def summary(self) -> dict:
-        return {"max_rss_mb": peak_rss_mb(),
-                "samples": self.counters.samples, "latency_us": self.h_latency.summary(),
-                "compute_us": self.h_compute.summary(), "sample_period_us": self.h_period.summary(),
-                "phases_us": self.phases.summary(),
-                "rx_stamps": {"interface": self.rx_clock.used, "fallback_recv_return": self.rx_clock.fallbacks},
-                "counters": self.counter_dict(), "tx_last_error": self.tx.last_error,
-                "log_rotation_open_us": list(self.rotator.open_us) if self.rotator is not None else [],
-                "rejections": self.rejection_counts(), "phase_errors": dict(self.phase_errors),
-                "fatal": self.fatal, "log": self.log_state(),
-                "final_estimates": {"theta_hat": list(self.last_result.theta) if self.last_result else None,
-                                    "W_hat": list(self.last_result.W) if self.last_result else None}}
 
     # ---------------------------------------------------------------- run
     def run(self, should_stop, take_rotate=lambda: False, max_samples: int | None = None) -> dict:
@@ -716,73 +597,3 @@ class ControllerDaemon:
         if self.rotator is not None:
             self.rotator.stop()                       # a pending rotation ends before the log is closed
         return self.summary()
-
-
-# -------------------------------------------------------------------- CLI
-def build_parser() -> argparse.ArgumentParser:
-    p = cli.ArgumentParser(prog=PROG, description="MR-damper controller daemon: reads DamperSensors/"
-                                "BodySensors over CAN, runs the paper's estimator and adaptive law, writes "
-                                "CurrentCommand. Configuration: --config FILE and --set KEY=VALUE "
-                                "(see --print-config).")
-    p.add_argument("--bus", default=None, help="bus spec (overrides bus.spec), e.g. socketcan:vcan0 or "
-                   "udp_multicast:239.74.163.2")
-    p.add_argument("--controller", default=None, help="control law (overrides controller.law): adaptive, "
-                   "adaptive-ce, frozen, gradient, passive, skyhook")
-    p.add_argument("--log-dir", default=None, help="folder for controller.mcap (overrides log.folder/log.run_id)")
-    p.add_argument("--max-samples", type=int, default=None, help="stop after this many samples (tests)")
-    p.add_argument("--summary-json", default=None, help="write the exit summary as JSON to this file")
-    cli.add_common_options(p)
-    return p
-
-
-def _main(argv: list[str]) -> int:
-    return cli.run_daemon(build_parser().parse_args(argv), _run)
-
-
-def _run(args, signals) -> int:
-    from mrd.wire.codec import Codec
-
-    extra = list(args.overrides)
-    if args.bus is not None:
-        extra.append(f"bus.spec={args.bus}")
-    if args.controller is not None:
-        extra.append(f"controller.law={args.controller}")
-    args.overrides = extra
-    cfg = cli.load_config(args, SCHEMA)
-    if cli.print_config_if_asked(args, cfg):
-        return cli.EXIT_OK
-    try:
-        core_config(cfg)
-    except ValueError as e:
-        raise cli.UsageError(f"configuration: {e}") from None
-    codec = Codec()
-    law = cfg["controller.law"]
-    bus_name = cfg["bus.spec"] or "default bus"
-
-    def build(bus, sink, notifier, reopen_bus):
-        d = ControllerDaemon(cfg, bus, codec, sink, notifier, bus_name=bus_name, reopen_bus=reopen_bus)
-        log.info("running %s on %s, logging to %s", law, bus_name, sink.path if sink is not None else "nowhere")
-        return d
-
-    def report(summary: dict) -> None:
-        lat, c = summary["latency_us"], summary["counters"]
-        log.info("summary: %d samples, latency p50 %s us p99 %s us p99.9 %s us max %s us, compute p50 %s us, "
-                 "%d overruns, %d rejected frames %s, %d safe-state entries",
-                 summary["samples"], lat["p50_us"], lat["p99_us"], lat["p999_us"], lat["max_us"],
-                 summary["compute_us"]["p50_us"], c["overruns"], c["rejected"], summary["rejections"],
-                 c["safe_entries"])
-
-    parts = DaemonParts(
-        log_name="controller", receive_ids=(codec.DAMPER_SENSORS_ID, codec.BODY_SENSORS_ID),
-        ready_status=f"running {law} on {bus_name}", build=build, report=report,
-        loop=lambda d, _notifier: d.run(lambda: signals.stop_requested, signals.take_rotate, args.max_samples),
-        log_kw={"metadata": {"process": PROG, "controller": law}})
-    return DaemonShell(PROG, log, args, cfg, signals).run(parts, codec)
-
-
-def main(argv: list[str] | None = None) -> None:
-    cli.run_cli(_main, PROG, argv)
-
-
-if __name__ == "__main__":
-    main()

@@ -8,5 +8,5 @@ from __future__ import annotations
 def main() -> None:
     from mrd import cli
     cli.install_early()
-    from service.daemon import main as daemon_main
+    from service.main import main as daemon_main
     daemon_main()

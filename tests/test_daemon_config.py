@@ -19,12 +19,12 @@ from pathlib import Path
 import pytest
 
 from mrd.cli import call_cli
-from plant_emulator import emulator
-from service import daemon
+from plant_emulator import main as plant_main
+from service import main as controller_main
 
 REPO = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
-DAEMONS = {"mrd-controller": daemon, "mrd-plant": emulator}
+DAEMONS = {"mrd-controller": controller_main, "mrd-plant": plant_main}   # each: _main and its SCHEMA
 DEPLOY = {"mrd-controller": REPO / "deploy" / "controller.toml", "mrd-plant": REPO / "deploy" / "plant.toml"}
 
 

@@ -70,7 +70,7 @@ def ready():
 
 env = dict(os.environ, NOTIFY_SOCKET=addr, WATCHDOG_USEC=str(P["watchdog_usec"]))
 ctl_err = open(tmp + "/controller.err", "w")
-ctl = subprocess.Popen([sys.executable, "-m", "service.daemon", "--bus", BUS, "--log-dir", tmp + "/c",
+ctl = subprocess.Popen([sys.executable, "-m", "service", "--bus", BUS, "--log-dir", tmp + "/c",
                         "--set", "debug.stall_after_s=%%s" %% P["stall_after_s"],
                         "--set", "debug.stall_s=%%s" %% P["stall_s"]], env=env, stderr=ctl_err)
 end = time.monotonic() + 30
@@ -222,7 +222,7 @@ def wait_for(s, prefix, timeout, proc):
     return False
 
 sc, sp = listener("mrd-ctl"), listener("mrd-plant")
-ctl = subprocess.Popen([sys.executable, "-m", "service.daemon", "--bus", BUS, "--log-dir", tmp + "/c",
+ctl = subprocess.Popen([sys.executable, "-m", "service", "--bus", BUS, "--log-dir", tmp + "/c",
                         "--summary-json", tmp + "/controller.json",
                         # lockstep: a slow plant is no fault; keep the safe state out of this test
                         "--set", "safety.sample_timeout_ms=1000"],
@@ -353,7 +353,7 @@ def test_controller_overrun_and_state_warnings_are_rate_limited_with_a_count():
     assert len(lines) <= 8, lines
 
 
-@pytest.mark.parametrize("main", ["service.daemon", "plant_emulator.emulator"])
+@pytest.mark.parametrize("main", ["service.main", "plant_emulator.main"])
 def test_daemon_logging_goes_through_the_rate_limit_filter(main, monkeypatch):
     """Both daemons call setup_logging with its default: a RateLimitFilter on the stderr handler."""
     import importlib

@@ -36,7 +36,7 @@ from mrd.cli import call_cli
 from mrd.config import ConfigError
 from mrd.wire.codec import Codec
 from mrd.wire.frames import Sample
-from service import daemon as daemon_mod
+from service import main as daemon_mod   # the controller's command line (_main)
 from service.config import SCHEMA
 from service.daemon import ControllerDaemon
 
@@ -490,7 +490,7 @@ def test_7_plant_fault_values_are_validated_before_the_run(tmp_path, text, needl
     with pytest.raises(ScenarioError, match=needle):
         load_scenario(str(f))
     err = io.StringIO()
-    from plant_emulator import emulator
+    from plant_emulator import main as emulator   # the plant's command line (_main)
     rc = call_cli(emulator._main, "mrd-plant", ["--scenario", str(f), "--bus", "virtual:x", "--set",
                                                 "log.enabled=false"], stderr=err)
     assert rc == 2 and "Traceback" not in err.getvalue()
@@ -517,7 +517,7 @@ def test_8_output_paths_are_checked_before_the_run(tmp_path):
     missing = tmp_path / "nope" / "out.json"
     t0 = time.monotonic()
     _assert_usage_error(*_cli("mrd-sim", "--scenario", "bump", "--commands-out", str(missing)), "cannot create")
-    from plant_emulator import emulator
+    from plant_emulator import main as emulator   # the plant's command line (_main)
     for mod, prog, opt in ((emulator, "mrd-plant", "--summary-json"), (emulator, "mrd-plant", "--commands-out"),
                            (daemon_mod, "mrd-controller", "--summary-json")):
         err = io.StringIO()

@@ -1,0 +1,81 @@
+"""`mrd-controller`: the command line of the controller daemon (`python -m service`): its options, its configuration
+loaded and checked, then `daemon_shell.shell.DaemonShell` runs `service.daemon` in the shared shell."""
+from __future__ import annotations
+
+import argparse
+
+from daemon_shell.shell import DaemonParts, DaemonShell
+from mrd import cli
+from service.config import SCHEMA, core_config
+
+from service.daemon import ControllerDaemon, PROG, log
+
+
+# -------------------------------------------------------------------- CLI
+def build_parser() -> argparse.ArgumentParser:
+    p = cli.ArgumentParser(prog=PROG, description="MR-damper controller daemon: reads DamperSensors/"
+                                "BodySensors over CAN, runs the paper's estimator and adaptive law, writes "
+                                "CurrentCommand. Configuration: --config FILE and --set KEY=VALUE "
+                                "(see --print-config).")
+    p.add_argument("--bus", default=None, help="bus spec (overrides bus.spec), e.g. socketcan:vcan0 or "
+                   "udp_multicast:239.74.163.2")
+    p.add_argument("--controller", default=None, help="control law (overrides controller.law): adaptive, "
+                   "adaptive-ce, frozen, gradient, passive, skyhook")
+    p.add_argument("--log-dir", default=None, help="folder for controller.mcap (overrides log.folder/log.run_id)")
+    p.add_argument("--max-samples", type=int, default=None, help="stop after this many samples (tests)")
+    p.add_argument("--summary-json", default=None, help="write the exit summary as JSON to this file")
+    cli.add_common_options(p)
+    return p
+
+
+def _main(argv: list[str]) -> int:
+    return cli.run_daemon(build_parser().parse_args(argv), _run)
+
+
+def _run(args, signals) -> int:
+    from mrd.wire.codec import Codec
+
+    extra = list(args.overrides)
+    if args.bus is not None:
+        extra.append(f"bus.spec={args.bus}")
+    if args.controller is not None:
+        extra.append(f"controller.law={args.controller}")
+    args.overrides = extra
+    cfg = cli.load_config(args, SCHEMA)
+    if cli.print_config_if_asked(args, cfg):
+        return cli.EXIT_OK
+    try:
+        core_config(cfg)
+    except ValueError as e:
+        raise cli.UsageError(f"configuration: {e}") from None
+    codec = Codec()
+    law = cfg["controller.law"]
+    bus_name = cfg["bus.spec"] or "default bus"
+
+    def build(bus, sink, notifier, reopen_bus):
+        d = ControllerDaemon(cfg, bus, codec, sink, notifier, bus_name=bus_name, reopen_bus=reopen_bus)
+        log.info("running %s on %s, logging to %s", law, bus_name, sink.path if sink is not None else "nowhere")
+        return d
+
+    def report(summary: dict) -> None:
+        lat, c = summary["latency_us"], summary["counters"]
+        log.info("summary: %d samples, latency p50 %s us p99 %s us p99.9 %s us max %s us, compute p50 %s us, "
+                 "%d overruns, %d rejected frames %s, %d safe-state entries",
+                 summary["samples"], lat["p50_us"], lat["p99_us"], lat["p999_us"], lat["max_us"],
+                 summary["compute_us"]["p50_us"], c["overruns"], c["rejected"], summary["rejections"],
+                 c["safe_entries"])
+
+    parts = DaemonParts(
+        log_name="controller", receive_ids=(codec.DAMPER_SENSORS_ID, codec.BODY_SENSORS_ID),
+        ready_status=f"running {law} on {bus_name}", build=build, report=report,
+        loop=lambda d, _notifier: d.run(lambda: signals.stop_requested, signals.take_rotate, args.max_samples),
+        log_kw={"metadata": {"process": PROG, "controller": law}})
+    return DaemonShell(PROG, log, args, cfg, signals).run(parts, codec)
+
+
+def main(argv: list[str] | None = None) -> None:
+    cli.run_cli(_main, PROG, argv)
+
+
+if __name__ == "__main__":
+    main()
