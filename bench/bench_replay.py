@@ -97,6 +97,13 @@ def main() -> None:
               f"sum {us(t_read + t_core + t_cmp):.1f} us")
         print(f"  the core alone bounds replay at {n * 1e-3 / t_core:.0f}x real time")
 
+        from tools.daemon_replay import daemon_replay
+        dres = [None]
+        td = best(lambda: dres.__setitem__(0, daemon_replay(ctrl)), args.repeat)
+        assert dres[0].ok, "the fresh run does not replay through the whole daemon: run the tests"
+        print(f"whole-daemon replay (--daemon: {dres[0].frames} frames through ControllerDaemon, every output "
+              f"compared), best of {args.repeat}: {n * 1e-3 / td:.1f}x real time ({td * 1e3:.0f} ms)")
+
         out = Path(tmp) / "w.whatif.mcap"
         t0 = time.perf_counter()
         w = rp.replay(ctrl, ["limits.i_max_a=1.5"], out_path=out)

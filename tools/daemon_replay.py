@@ -361,9 +361,10 @@ class _Quiet:
     def __enter__(self):
         import logging
         self.logger = logging.getLogger("mrd.controller")
-        self.level, self.logger.level = self.logger.level, logging.CRITICAL + 1
+        self.level = self.logger.level
+        self.logger.setLevel(logging.CRITICAL + 1)      # setLevel: it also clears the logger's cache
         return self
 
     def __exit__(self, *exc) -> None:
-        self.logger.level = self.level
+        self.logger.setLevel(self.level)
 
