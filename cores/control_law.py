@@ -31,7 +31,7 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 from mrd.params import PAPER
-from cores.linalg import chol_solve4
+from cores.linalg import chol_solve4, sym4_full
 from cores.regressor import Eq27Filters, ZohDecay, accumulate4, hyperbolic, slowest_rate
 
 # Fault bits reported by a law step (also mapped onto ControllerStatus fault bits by the daemon).
@@ -124,8 +124,7 @@ class AdaptiveLaw:
 
     @property
     def M1(self) -> list[list[float]]:
-        m00, m01, m02, m03, m11, m12, m13, m22, m23, m33 = self._m1
-        return [[m00, m01, m02, m03], [m01, m11, m12, m13], [m02, m12, m22, m23], [m03, m13, m23, m33]]
+        return sym4_full(self._m1)
 
     @property
     def N1(self) -> list[float]:

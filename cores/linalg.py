@@ -178,3 +178,14 @@ def chol_solve4(a00, a01, a02, a03, a11, a12, a13, a22, a23, a33, b0, b1, b2, b3
     x1 = (y1 - l21 * x2 - l31 * x3) / l11
     x0 = (y0 - l10 * x1 - l20 * x2 - l30 * x3) / l00
     return x0, x1, x2, x3
+
+
+# the packed upper triangle of a symmetric 4x4 matrix, in the order every function here takes it
+SYM4_INDEX = ((0, 1, 2, 3), (1, 4, 5, 6), (2, 5, 7, 8), (3, 6, 8, 9))
+
+
+def sym4_full(packed) -> list[list[float]]:
+    """The full 4x4 matrix of a packed symmetric one (m00 m01 m02 m03 m11 m12 m13 m22 m23 m33); for logs
+    and tests, not the hot path."""
+    return [[packed[j] for j in row] for row in SYM4_INDEX]
+
