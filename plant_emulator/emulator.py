@@ -37,7 +37,8 @@ from mrd.timing import Histogram, PhaseTimes, RxClock, peak_rss_mb, sleep_until_
 from mrd.wire import limits
 from mrd.wire.frames import Command, StatusFrame
 from mrd.wire.quantize import SensorWire
-from mrd.wire.bus import BUS_GONE_ERRNOS, OwnFrameFilter, TxStats, recv_foreign, send_frame
+from mrd.wire.bus import BUS_GONE_ERRNOS
+from mrd.wire.traffic import OwnFrameFilter, TxStats, recv_foreign, send_frame
 from cores.actuation import CommandSchedule
 from cores.faults import FaultInjector
 from cores.scenarios import BUILTIN

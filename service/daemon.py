@@ -47,7 +47,8 @@ from mrd.logsetup import RateLimitedLogger
 from mrd.sdnotify import Notifier
 from mrd.mcaplog import LogRotator
 from mrd.timing import Histogram, PhaseTimes, RxClock
-from mrd.wire.bus import BUS_GONE_ERRNOS, OwnFrameFilter, TxStats, errno_of, send_frame
+from mrd.wire.bus import BUS_GONE_ERRNOS, errno_of
+from mrd.wire.traffic import OwnFrameFilter, TxStats, send_frame
 from mrd.wire.frames import Reason, Sample
 from service.config import core_config
 from cores.control_law import FAULT_NO_AUTHORITY, FAULT_NONFINITE_ESTIMATE, FAULT_NONFINITE_INPUT

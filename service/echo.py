@@ -11,7 +11,8 @@ from mrd import cli
 
 
 def _main(argv: list[str]) -> int:
-    from mrd.wire.bus import OwnFrameFilter, TxStats, open_bus, send_frame
+    from mrd.wire.bus import open_bus
+    from mrd.wire.traffic import OwnFrameFilter, TxStats, send_frame
     from mrd.wire.codec import Codec
     from mrd.wire.frames import Sample
 

@@ -10,7 +10,7 @@ import math
 from daemon_shell.shell import log_health
 from mrd.logschemas import sent_frame
 from mrd.timing import peak_rss_mb
-from mrd.wire.bus import send_frame
+from mrd.wire.traffic import send_frame
 from mrd.wire.frames import Status
 
 

@@ -9,8 +9,8 @@ import can
 import pytest
 
 from mrd.netns import DEFAULT_MCAST_GROUP_V4, in_private_netns, netns_argv
-from mrd.wire.bus import (BusOpenError, BusSpec, BusSpecError, OwnFrameFilter, TxStats, open_bus,
-                          parse_bus_spec, send_frame)
+from mrd.wire.bus import BusOpenError, BusSpec, BusSpecError, open_bus, parse_bus_spec
+from mrd.wire.traffic import OwnFrameFilter, TxStats, send_frame
 from mrd.wire.codec import Codec
 from mrd.wire.frames import Sample
 
@@ -169,14 +169,16 @@ def test_udp_multicast_two_processes_in_private_namespace(tmp_path):
     result = run_in_netns('''
         import json, subprocess, sys, textwrap
         from mrd.netns import in_private_netns
-        from mrd.wire.bus import open_bus, send_frame, recv_foreign, OwnFrameFilter, TxStats
+        from mrd.wire.bus import open_bus
+        from mrd.wire.traffic import send_frame, recv_foreign, OwnFrameFilter, TxStats
         from mrd.wire.codec import Codec
         from mrd.wire.frames import Sample, Command
         assert in_private_netns()
         N = 30
         child = textwrap.dedent("""
             import json, sys
-            from mrd.wire.bus import open_bus, send_frame, recv_foreign, OwnFrameFilter, TxStats
+            from mrd.wire.bus import open_bus
+            from mrd.wire.traffic import send_frame, recv_foreign, OwnFrameFilter, TxStats
             from mrd.wire.codec import Codec
             from mrd.wire.frames import Sample, Command
             c = Codec(); bus = open_bus("udp_multicast"); st = TxStats()
@@ -225,7 +227,7 @@ def test_own_frame_filter_tells_own_echoes_from_a_foreign_sender_over_long_perio
     """Commands repeat their bytes every 16 frames (alive and echo counters); an echo must still be
     recognised after any number of sends (a FIFO of 1024 once forgot one, as 16 divides 1024)."""
     import can as _can
-    from mrd.wire.bus import OwnFrameFilter
+    from mrd.wire.traffic import OwnFrameFilter
     f = OwnFrameFilter((0x110,), memory=1024)
     for i in range(20000):
         data = bytes([i % 16, 0, 0, 0, 0, 0, i % 16, 0])

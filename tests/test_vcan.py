@@ -395,6 +395,10 @@ def test_candump_log_reads_back(channel, buses, tmp_path):
 # ----------------------------------------------------------------------------- project wiring
 
 
+def _traffic_module():
+    return pytest.importorskip("mrd.wire.traffic", reason="mrd.wire.traffic not importable yet")
+
+
 def _bus_module():
     return pytest.importorskip("mrd.wire.bus", reason="mrd.wire.bus not importable yet")
 
@@ -402,10 +406,11 @@ def _bus_module():
 def test_open_bus_on_vcan(channel):
     """mrd.wire.bus.open_bus('socketcan:<if>') gives a working bus; send_frame counts the frame."""
     wire = _bus_module()
+    traffic = _traffic_module()
     tx, rx = wire.open_bus(f"socketcan:{channel}"), wire.open_bus(f"socketcan:{channel}")
     try:
-        stats = wire.TxStats()
-        assert wire.send_frame(tx, 0x140, b"\x01\x02", stats)
+        stats = traffic.TxStats()
+        assert traffic.send_frame(tx, 0x140, b"\x01\x02", stats)
         assert stats.sent == 1 and stats.dropped == 0
         got = recv_id(rx, 0x140)
         assert got is not None and bytes(got.data) == b"\x01\x02"
@@ -425,12 +430,13 @@ def test_open_bus_missing_interface_message():
 def test_send_frame_drops_on_real_enobufs(private_vcan):
     """send_frame turns the kernel's ENOBUFS into a counted drop, never an exception."""
     wire = _bus_module()
+    traffic = _traffic_module()
     _qdisc(private_vcan, "netem", "delay", "1s", "limit", "1")
     bus = wire.open_bus(f"socketcan:{private_vcan.name}")
     try:
-        stats = wire.TxStats()
-        assert wire.send_frame(bus, 0x150, b"1", stats)
-        assert not wire.send_frame(bus, 0x151, b"2", stats, max_retries=2, backoff_s=1e-4)
+        stats = traffic.TxStats()
+        assert traffic.send_frame(bus, 0x150, b"1", stats)
+        assert not traffic.send_frame(bus, 0x151, b"2", stats, max_retries=2, backoff_s=1e-4)
         assert stats.enobufs == 3 and stats.retries == 2 and stats.dropped == 1
     finally:
         bus.shutdown()
@@ -439,11 +445,12 @@ def test_send_frame_drops_on_real_enobufs(private_vcan):
 def test_send_frame_on_link_down(private_vcan):
     """With the link down send_frame drops the frame and records 'Network is down'."""
     wire = _bus_module()
+    traffic = _traffic_module()
     bus = wire.open_bus(f"socketcan:{private_vcan.name}")
     try:
         private_vcan.set_up(False)
-        stats = wire.TxStats()
-        assert not wire.send_frame(bus, 0x160, b"", stats)
+        stats = traffic.TxStats()
+        assert not traffic.send_frame(bus, 0x160, b"", stats)
         assert stats.errors == 1 and "Network is down" in stats.last_error
     finally:
         bus.shutdown()

@@ -51,7 +51,8 @@ def play_to_bus(path: str | Path, spec: str | None, speed: float = 1.0, topic: s
     from mrd.canio import dict_to_frame
     from mrd.mcaplog import LogError, LogReadReport, iter_messages, read_metadata
     from mrd.timing import Histogram, sleep_until_ns
-    from mrd.wire.bus import TxStats, open_bus, send_frame
+    from mrd.wire.bus import open_bus
+    from mrd.wire.traffic import TxStats, send_frame
 
     if not speed > 0:
         raise cli.UsageError(f"--speed {speed} must be > 0 (2 = twice as fast as recorded)")

@@ -23,16 +23,14 @@ With no spec (None or ""): $MRD_BUS, else python-can's own configuration (can.rc
 CAN_CHANNEL / CAN_BITRATE, ~/.canrc), else `socketcan:vcan0`.
 
 udp_multicast delivers every frame to every bus, including the sender's own: a process must ignore
-the IDs it sends itself (`OwnFrameFilter`, `recv_foreign`).
+the IDs it sends itself (`mrd.wire.traffic`: `OwnFrameFilter`, `recv_foreign`; `send_frame` sends).
 """
 from __future__ import annotations
 
-import collections
 import errno
 import ipaddress
 import os
 import sys
-import time
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -43,6 +41,7 @@ DEFAULT_SPEC = "socketcan:vcan0"
 # a SocketCAN socket whose interface was deleted keeps failing with these, even after the interface is back
 BUS_GONE_ERRNOS = frozenset((errno.ENXIO, errno.ENODEV))
 ENV_VAR = "MRD_BUS"
+
 
 VCAN_HELP = ("create it: sudo modprobe vcan && sudo ip link add dev {ch} type vcan && "
              "sudo ip link set up {ch}")
@@ -293,173 +292,3 @@ def _explain(bs: BusSpec, e: BaseException) -> str:
         return (f"{bs}: cannot join the multicast group ({text}); the namespace needs lo up, "
                 f"multicast on and `ip route add 224.0.0.0/4 dev lo` (python -m mrd.netns -- CMD does this)")
     return f"{bs}: cannot open the bus: {text}"
-
-
-# --------------------------------------------------------------------------------------------------
-# sending and receiving
-
-
-@dataclass(slots=True)
-class TxStats:
-    """Send counters. `enobufs` counts ENOBUFS / full-buffer events, `retries` the extra attempts,
-    `dropped` frames given up on, `errors` other send failures (last one in `last_error`,
-    its errno in `last_errno`)."""
-
-    sent: int = 0
-    enobufs: int = 0
-    retries: int = 0
-    dropped: int = 0
-    errors: int = 0
-    last_error: str = ""
-    last_errno: int | None = None   # errno of the last other failure (ENETDOWN, ENXIO, ...)
-
-
-def _is_buffer_full(e: BaseException) -> bool:
-    code = errno_of(e)
-    return code in (errno.ENOBUFS, errno.EAGAIN) or "buffer" in str(e).lower()
-
-
-def send_frame(bus, arbitration_id: int, data: bytes, stats: TxStats, *,
-               max_retries: int = 3, backoff_s: float = 50e-6, own: "OwnFrameFilter | None" = None) -> bool:
-    """Send one classical 11-bit frame. On ENOBUFS (python-can's SocketCAN raises it at once when
-    the TX queue is full) retry up to `max_retries` times, sleeping `backoff_s` between attempts,
-    then drop it. Never raises for a send failure: returns True if sent, False if dropped, and
-    counts in `stats`. Worst-case blocking: about max_retries * backoff_s plus sleep latency.
-    `own`: the process's OwnFrameFilter, told about every frame sent (to recognise its echo)."""
-    import can
-
-    if own is not None:
-        own.note_sent(arbitration_id, data)
-    msg = can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False,
-                      dlc=len(data))
-    for attempt in range(max_retries + 1):
-        try:
-            bus.send(msg)
-            stats.sent += 1
-            return True
-        except (can.CanError, OSError) as e:
-            if not _is_buffer_full(e):
-                stats.errors += 1
-                stats.dropped += 1
-                stats.last_error = str(e).splitlines()[0] if str(e) else type(e).__name__
-                stats.last_errno = errno_of(e)
-                return False
-            stats.enobufs += 1
-            if attempt == max_retries:
-                break
-            stats.retries += 1
-            time.sleep(backoff_s)
-    stats.dropped += 1
-    stats.last_error = "ENOBUFS: transmit queue full"
-    return False
-
-
-class OwnFrameFilter:
-    """Drops frames with IDs this process sends itself (udp_multicast echoes them to the sender), and
-    tells its own echoes from another node sending with the same IDs (spoofing, a second controller).
-
-    `keep(msg)` is False for error frames, remote frames, and standard-ID frames in `own_ids`. Every frame
-    this process sends is announced with `note_sent(fid, data)` (`send_frame(..., own=...)` does it); an
-    own-ID frame whose bytes match none of the last `memory` sent frames was sent by someone else: it is
-    dropped too, but counted in `foreign` and the first `first_max` are kept in `first_foreign` (id, hex).
-    O(1) per frame (a dict of outstanding sends and a bounded FIFO for eviction).
-    """
-
-    __slots__ = ("own_ids", "dropped", "foreign", "first_foreign", "first_max", "_pending", "_order", "_memory",
-                 "_seq", "recv_errors", "last_recv_error", "_error_streak")
-
-    def __init__(self, own_ids, memory: int = 1024, first_max: int = 10) -> None:
-        self.own_ids = frozenset(own_ids)
-        self.dropped = 0
-        self.foreign = 0
-        self.first_foreign: list[tuple[int, str]] = []
-        self.first_max = first_max
-        self._pending: dict[tuple[int, bytes], collections.deque] = {}   # key -> send numbers not yet echoed
-        self._order: collections.deque = collections.deque()            # (send number, key), oldest first
-        self._memory = memory
-        self._seq = 0
-        self.recv_errors = 0                 # receive errors recv_foreign absorbed (non-CAN datagrams, ...)
-        self.last_recv_error = ""
-        self._error_streak = 0
-
-    def note_sent(self, fid: int, data: bytes) -> None:
-        key = (fid, bytes(data))
-        self._seq += 1
-        q = self._pending.get(key)
-        if q is None:
-            q = self._pending[key] = collections.deque()
-        q.append(self._seq)
-        order = self._order
-        order.append((self._seq, key))
-        if len(order) > self._memory:        # never echoed (a bus without echo): forget the oldest
-            seq, old = order.popleft()
-            oq = self._pending.get(old)
-            if oq and oq[0] == seq:
-                oq.popleft()
-                if not oq:
-                    del self._pending[old]
-
-    def _echoed(self, key) -> bool:
-        q = self._pending.get(key)
-        if not q:
-            return False
-        q.popleft()
-        if not q:
-            del self._pending[key]
-        return True
-
-    def keep(self, msg) -> bool:
-        if msg.is_error_frame or msg.is_remote_frame:
-            self.dropped += 1
-            return False
-        if not msg.is_extended_id and msg.arbitration_id in self.own_ids:
-            self.dropped += 1
-            if not self._echoed((msg.arbitration_id, bytes(msg.data))):
-                self.foreign += 1
-                if len(self.first_foreign) < self.first_max:
-                    self.first_foreign.append((int(msg.arbitration_id), bytes(msg.data).hex()))
-            return False
-        return True
-
-
-def recv_foreign(bus, own: OwnFrameFilter, timeout_s: float | None):
-    """Receive the next frame not sent by this process, or None after `timeout_s` (None: block).
-    The deadline covers all the skipped own frames. A receive error (a non-CAN datagram on a
-    udp_multicast group, a failing backend) never raises: it is counted in `own.recv_errors` and the
-    call returns None at once (after 100 errors in a row it sleeps 1 ms first, so a dead socket does
-    not spin a core)."""
-    def recv(t):
-        try:
-            msg = bus.recv(t)
-        except Exception as e:  # noqa: BLE001 - a bad datagram must not end the process
-            own.recv_errors += 1
-            own.last_recv_error = f"{type(e).__name__}: {e}"
-            own._error_streak += 1
-            if own._error_streak > 100:
-                time.sleep(1e-3)
-            raise _RecvFailed from None
-        own._error_streak = 0
-        return msg
-
-    try:
-        if timeout_s is None:
-            while True:
-                msg = recv(None)
-                if msg is not None and own.keep(msg):
-                    return msg
-        deadline = time.monotonic() + timeout_s
-        while True:
-            left = deadline - time.monotonic()
-            msg = recv(max(left, 0.0))
-            if msg is None:
-                return None
-            if own.keep(msg):
-                return msg
-            if left <= 0:
-                return None
-    except _RecvFailed:
-        return None
-
-
-class _RecvFailed(Exception):
-    pass
