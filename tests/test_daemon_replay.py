@@ -139,3 +139,18 @@ def test_a_log_without_frames_is_a_clear_error(tmp_path):
 def test_a_log_from_before_the_start_record_says_so():
     res = dr.daemon_replay(GOLDEN / "bump_lockstep.mcap")
     assert any("no daemon start record" in n for n in res.notes)
+
+
+def test_a_cut_log_replays_as_far_as_it_goes(tmp_path):
+    """A log cut mid-run (a killed daemon's file): its readable frames replay and match; the result says
+    it is incomplete (exit 2 unless --allow-truncated)."""
+    from mrd import cli
+    data = FAULTS.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) * 2 // 3])
+    res = dr.daemon_replay(cut)
+    assert res.first is None, res.first.text()
+    assert res.truncated and res.frames > 100
+    assert any("ends before the daemon's shutdown" in n for n in res.notes)
+    assert cli.call_cli(replay_main, "mrd-replay", ["--daemon", str(cut)]) == 2
+    assert cli.call_cli(replay_main, "mrd-replay", ["--daemon", "--allow-truncated", str(cut)]) == 0

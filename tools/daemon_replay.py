@@ -308,11 +308,12 @@ def daemon_replay(path: str | Path, overrides: Iterable[str] = (),
             if timer and t_ns != last_turn[0] and (pending is None or t_ns > pending):
                 turn(t_ns)
                 pending = None
-        if not stopped:                                # a log cut before its shutdown: stop after its last frame
-            if pending is not None:
-                turn(pending)
-            d.shutdown()
-            collect()
+        if not stopped and pending is not None:      # a log cut before its shutdown: stop after its last frame
+            turn(pending)
+    if not stopped:
+        res.truncated = True
+        res.notes.append("the log ends before the daemon's shutdown (killed, or the file is cut): compared "
+                         "as far as it goes, without the shutdown's outputs")
     res.elapsed_s = time.perf_counter() - t_start
     res.frames = n_rx
     res.skipped_rx = skipped
@@ -323,7 +324,9 @@ def daemon_replay(path: str | Path, overrides: Iterable[str] = (),
         a, b = logged.by_kind[kind], replayed.by_kind[kind]
         res.outputs[kind], res.replayed[kind] = len(a), len(b)
         ndiff, first = 0, None
-        for i in range(max(len(a), len(b))):
+        # a log that ends before the daemon's shutdown (killed, truncated) is compared as far as it goes
+        n_cmp = max(len(a), len(b)) if stopped else min(len(a), len(b))
+        for i in range(n_cmp):
             la = a[i] if i < len(a) else None
             lb = b[i] if i < len(b) else None
             if la is not None and lb is not None:
