@@ -31,7 +31,7 @@ sys.path.insert(0, str(ROOT / "bench"))
 
 from bench_mcaplog import messages, pct  # noqa: E402
 from mrd.live import LIVE_TOPICS, LivePublisher, LiveTee  # noqa: E402
-from mrd.mcaplog import McapLog  # noqa: E402
+from mrd.log.writer import McapLog  # noqa: E402
 
 CLIENT = r'''
 import json, sys, time

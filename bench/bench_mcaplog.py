@@ -29,7 +29,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import can  # noqa: E402
 
-from mrd.mcaplog import LogReadReport, McapLog, iter_log  # noqa: E402
+from mrd.log.reader import LogReadReport, iter_log  # noqa: E402
+from mrd.log.writer import McapLog
 
 
 from _env import print_header  # noqa: E402  (bench/ is on sys.path when a script runs)

@@ -26,8 +26,8 @@ sys.path.insert(0, str(ROOT / "tests" / "golden"))
 
 from regenerate import lockstep_run  # noqa: E402
 
-from mrd import mcaplog  # noqa: E402
-from mrd.mcaplog import LogReadReport, iter_messages  # noqa: E402
+from mrd.log import format as logformat, records as logrecords  # noqa: E402
+from mrd.log.reader import LogReadReport, iter_messages  # noqa: E402
 from tools import core_replay as rp  # noqa: E402
 from tools.step_compare import Comparator  # noqa: E402
 
@@ -72,7 +72,7 @@ def main() -> None:
         msgs: list = []
         t_read = best(lambda: msgs.__setitem__(slice(None), list(iter_messages(
             ctrl, (rp.SAMPLE_TOPIC, rp.STEP_TOPIC)))), args.repeat)
-        t_rec = best(lambda: sum(1 for _ in mcaplog._records(ctrl, LogReadReport())), args.repeat)
+        t_rec = best(lambda: sum(1 for _ in logrecords.records(ctrl, LogReadReport())), args.repeat)
         samples = [rp.sample_from_dict(m.data) for m in msgs if m.topic == rp.SAMPLE_TOPIC]
         logged = [m.data for m in msgs if m.topic == rp.STEP_TOPIC]
         from service.config import SCHEMA, core_config
@@ -112,8 +112,8 @@ def main() -> None:
               f"{n * 1e-3 / tw:.1f}x real time; command RMS diff {w.whatif.as_dict()['current_cmd_rms_diff_a']:.4f} A")
 
         # 3. bytes per minute
-        comp_name = mcaplog._compression("auto").name.lower()
-        print(f"log size, {mcaplog.DEFAULT_CHUNK_SIZE // 1024} KiB chunks, {comp_name} "
+        comp_name = logformat.compression("auto").name.lower()
+        print(f"log size, {logformat.DEFAULT_CHUNK_SIZE // 1024} KiB chunks, {comp_name} "
               f"(lockstep: the same messages per sample as a realtime run):")
         minutes = n * 1e-3 / 60
         for path in (ctrl, plant):

@@ -27,7 +27,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from mrd.mcaplog import iter_messages  # noqa: E402
+from mrd.log.reader import iter_messages  # noqa: E402
 from mrd.netns import DEFAULT_MCAST_GROUP_V4, netns_argv, netns_available  # noqa: E402
 from mrd.wire.codec import Codec  # noqa: E402
 

@@ -38,7 +38,8 @@ def open_run_log(log_dir: str | None, cfg, name: str, **mcap_kw):
     the live topics to Foxglove; LiveError (exit 2) when the port cannot be served.
     """
     from mrd.live import LiveError, open_live
-    from mrd.mcaplog import LogError, McapLog
+    from mrd.log.format import LogError
+    from mrd.log.writer import McapLog
 
     if not cfg["log.enabled"]:
         if cfg["live.port"]:

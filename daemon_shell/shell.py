@@ -28,7 +28,7 @@ from typing import Any, Callable
 from daemon_shell import runs
 from mrd import cli
 from mrd.logsetup import setup_logging
-from mrd.mcaplog import LogError
+from mrd.log.format import LogError
 from mrd.sdnotify import Notifier
 from mrd.timing import PhaseTimes, setup_realtime
 

@@ -6,7 +6,7 @@ x.mcap` and `python -m can.player x.mcap` work on this project's logs.
 
 - `MCAPWriter` writes each received frame to `/can/rx` and each frame with `is_rx=False` to `/can/tx`
   (schema `can.frame`), log time = the frame's timestamp (clamped at 0).
-- `MCAPReader` yields the `/can/rx` and `/can/tx` frames of any MCAP written by `mrd.mcaplog`, in log
+- `MCAPReader` yields the `/can/rx` and `/can/tx` frames of any MCAP written by `mrd.log.writer`, in log
   time order, and stops quietly at the end of a truncated file (a warning names the cut).
 
 Both follow python-can's file conventions, checked by python-can's own `ReaderWriterTest`
@@ -26,7 +26,10 @@ from can.io.generic import MessageReader, SizedMessageWriter
 
 from mrd import logschemas
 from mrd.logschemas import frame_to_dict
-from mrd.mcaplog import LogError, LogReadReport, McapLog, _open_checked, iter_messages
+from mrd.log.format import LogError
+from mrd.log.reader import LogReadReport, iter_messages
+from mrd.log.records import open_checked
+from mrd.log.writer import McapLog
 
 __all__ = ["frame_to_dict", "dict_to_frame", "MCAPWriter", "MCAPReader", "CAN_TOPICS"]
 
@@ -134,10 +137,10 @@ class MCAPReader(MessageReader):
         self.report = LogReadReport()
         if isinstance(file, (str, os.PathLike)):
             self.name = str(file)
-            self.file = _open_checked(Path(file))  # fails now (one line) for a missing or non-MCAP file
+            self.file = open_checked(Path(file))  # fails now (one line) for a missing or non-MCAP file
         elif hasattr(file, "read"):
             self.name = str(getattr(file, "name", "<file object>"))
-            self.file = _open_checked(file)
+            self.file = open_checked(file)
         else:
             raise TypeError(f"MCAPReader needs a path or a binary file object, not {type(file).__name__}")
 

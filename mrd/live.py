@@ -75,7 +75,7 @@ class LivePublisher:
             import foxglove
         except ImportError:
             raise LiveError("the live view needs foxglove-sdk: pip install foxglove-sdk (or set live.port=0)") from None
-        from mrd.mcaplog import encode_message
+        from mrd.log.format import encode_message
 
         self._encode = encode_message
         self.topics = tuple(topics)

@@ -4,7 +4,7 @@ Every channel is JSON (`json` message encoding) described by a JSON Schema (draf
 schema encoding), so Foxglove and the standard `mcap` tools open the logs with no extra code.
 
 Contract:
-- `REGISTRY` maps a topic to `(schema_name, schema_dict)`. `mrd.mcaplog.McapLog` accepts a message only
+- `REGISTRY` maps a topic to `(schema_name, schema_dict)`. `mrd.log.writer.McapLog` accepts a message only
   for a topic present here at the time of the `write()` call. Other modules add channels at import or
   run time with `register_topic()`; re-registering a topic with a different schema is an error.
 - `SCHEMAS` maps a schema name to its schema dict; each schema's `$id` carries its version

@@ -31,7 +31,7 @@ import time
 from daemon_shell import runs
 from mrd.config import Param, Schema
 from mrd.logschemas import TOPIC_PLANT_COMMAND, sent_frame
-from mrd.mcaplog import LogRotator
+from mrd.log.rotation import LogRotator
 from mrd.sdnotify import Notifier
 from mrd.timing import Histogram, PhaseTimes, RxClock, peak_rss_mb, sleep_until_ns
 from mrd.wire import limits

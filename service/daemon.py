@@ -7,7 +7,7 @@ one CurrentCommand that echoes the sample counter. Around that:
   and resumes when valid samples return (the core is not stepped while samples are missing);
 - ControllerStatus at `timing.status_rate_hz`, rotating through the estimate slots;
 - timing measured all the time: sample period, sample-to-command latency, compute time, overruns;
-- MCAP log of every frame, sample, step, status and event (written off the loop by `mrd.mcaplog`);
+- MCAP log of every frame, sample, step, status and event (written off the loop by `mrd.log`);
 - sd_notify READY / STATUS / WATCHDOG (sent from the loop itself) / STOPPING; SIGTERM/SIGINT send the
   fallback current and stop cleanly (exit 0); SIGHUP rotates the MCAP file without missing a cycle.
 
@@ -45,7 +45,7 @@ from pathlib import Path
 from mrd.logschemas import sent_frame
 from mrd.logsetup import RateLimitedLogger
 from mrd.sdnotify import Notifier
-from mrd.mcaplog import LogRotator
+from mrd.log.rotation import LogRotator
 from mrd.timing import Histogram, PhaseTimes, RxClock
 from mrd.wire.bus import BUS_GONE_ERRNOS, errno_of
 from mrd.wire.traffic import OwnFrameFilter, TxStats, send_frame

@@ -154,7 +154,7 @@ def main(argv=None) -> int:
     summary_path = a.out / "controller-summary.json"
     summary = json.loads(summary_path.read_text()) if summary_path.exists() else None
     bad_in_log, steps = 0, 0
-    from mrd.mcaplog import iter_messages
+    from mrd.log.reader import iter_messages
     for m in iter_messages(a.out / "controller.mcap", ["/controller/sample", "/controller/step"]):
         if m.topic == "/controller/step":
             steps += 1

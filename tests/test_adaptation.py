@@ -301,7 +301,7 @@ def test_daemon_steps_dropped_frames_with_the_true_dt_and_replay_reproduces_it(t
     import importlib.util
     from pathlib import Path
 
-    from mrd.mcaplog import read_log
+    from mrd.log.reader import read_log
     from tools import core_replay as rp
 
     path = Path(__file__).parent / "golden" / "regenerate.py"

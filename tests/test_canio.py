@@ -19,7 +19,9 @@ import pytest
 
 from tools import candump
 from mrd.canio import MCAPReader, MCAPWriter, dict_to_frame, frame_to_dict
-from mrd.mcaplog import LogError, LogReadReport, McapLog, iter_log
+from mrd.log.format import LogError
+from mrd.log.reader import LogReadReport, iter_log
+from mrd.log.writer import McapLog
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -61,7 +61,7 @@ def test_the_faults_golden_replays_through_the_whole_daemon():
 
 
 def _last_counts(path: Path) -> dict:
-    from mrd.mcaplog import iter_messages
+    from mrd.log.reader import iter_messages
     last = {}
     for m in iter_messages(path, ["/controller/status"]):
         last = m[2]["counters"]
@@ -108,7 +108,7 @@ def test_one_altered_frame_diverges_at_that_frame(tmp_path):
 
 def _frames_completing_steps(path: Path) -> list[int]:
     """Indexes of the /can/rx frames right before a /controller/step record (the frame that completed it)."""
-    from mrd.mcaplog import iter_messages
+    from mrd.log.reader import iter_messages
     out, n_rx, last = [], 0, None
     for m in iter_messages(path, ["/can/rx", "/controller/step"]):
         if m[0] == "/can/rx":

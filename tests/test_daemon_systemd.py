@@ -6,7 +6,7 @@ Guards:
   WATCHDOG_USEC/2 from the control loop itself (a stall injected with debug.stall_after_s/stall_s
   stops the pings), STATUS= lines with the state and the latest latency figures, STOPPING=1 last
   after SIGTERM, exit 0;
-- SIGHUP mid-run with a lockstep plant: two complete MCAP files readable by mrd.mcaplog, the
+- SIGHUP mid-run with a lockstep plant: two complete MCAP files readable by mrd.log.reader, the
   /controller/step indices and the MCAP sequence numbers continue across them without a gap, and
   the plant saw an answer to every sample;
 - warnings in the loop (overrun storm, flapping safe state) go through a rate limiter with a count.
@@ -31,7 +31,7 @@ from pathlib import Path
 import pytest
 
 from mrd.logsetup import setup_logging
-from mrd.mcaplog import LogReadReport, iter_log, iter_messages
+from mrd.log.reader import LogReadReport, iter_log, iter_messages
 from tests._netns import run_in_netns
 
 WATCHDOG_USEC = 200_000            # -> WATCHDOG=1 every 100 ms

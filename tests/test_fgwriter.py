@@ -7,7 +7,9 @@ import pytest
 
 pytest.importorskip("foxglove")
 
-from mrd.mcaplog import LogError, LogReadReport, McapLog, iter_log, read_attachments, read_metadata  # noqa: E402
+from mrd.log.format import LogError  # noqa: E402
+from mrd.log.reader import LogReadReport, iter_log, read_attachments, read_metadata  # noqa: E402
+from mrd.log.writer import McapLog  # noqa: E402
 
 SAMPLE = {"counter": 1, "z_def_m": 0.1, "v_def_mps": -0.2, "f_d_n": 900.0, "z_s_m": 0.01, "dz_s_mps": 0.1,
           "i_meas_a": 1.5}

@@ -210,7 +210,8 @@ def test_13_crc_passing_random_frame_is_rejected_by_cross_sample_plausibility():
 
 # ------------------------------------------------------------------ 4
 def test_4_junk_flood_never_drops_step_or_sample_records(tmp_path):
-    from mrd.mcaplog import McapLog, iter_messages
+    from mrd.log.reader import iter_messages
+    from mrd.log.writer import McapLog
     sink = McapLog(tmp_path, "flood", queue_size=2000)
     bus = FakeBus()
     cfg = SCHEMA.load(None, [])
@@ -239,7 +240,7 @@ def test_4_junk_flood_never_drops_step_or_sample_records(tmp_path):
 # ------------------------------------------------------------------ 5
 def _log_with_frames(folder, n=6000):
     from mrd.logschemas import sent_frame
-    from mrd.mcaplog import McapLog
+    from mrd.log.writer import McapLog
     with McapLog(folder, "frames", chunk_size=4096) as log:
         for i in range(n):
             log.write("/can/tx", sent_frame(0x110, bytes([i & 255] * 8), 1_700_000_000_000_000_000 + i * 1000),
@@ -264,7 +265,7 @@ def _chunks(data: bytes):
 @pytest.mark.parametrize("where", ["first_chunk_payload", "middle_chunk_payload", "middle_chunk_length"])
 def test_5_readers_skip_a_damaged_chunk_and_say_so(tmp_path, where):
     from tools import candump
-    from mrd.mcaplog import LogReadReport, iter_messages
+    from mrd.log.reader import LogReadReport, iter_messages
     path = _log_with_frames(tmp_path)
     good = list(iter_messages(path))
     data = bytearray(path.read_bytes())
@@ -299,7 +300,7 @@ def test_5_readers_skip_a_damaged_chunk_and_say_so(tmp_path, where):
 
 # ------------------------------------------------------------------ 6
 class _Disk:
-    """A disk that can be made full: files opened by mrd.mcaplog raise ENOSPC on write/flush."""
+    """A disk that can be made full: files opened by mrd.log raise ENOSPC on write/flush."""
 
     def __init__(self):
         self.full = False
@@ -341,11 +342,11 @@ def _wait(cond, timeout_s=5.0):
 
 
 def test_6_enospc_at_start_leaves_no_empty_file_and_logging_starts_when_space_returns(tmp_path, monkeypatch):
-    from mrd import mcaplog
+    from mrd.log import reader, rotation, writer
     disk = _Disk()
-    monkeypatch.setattr(mcaplog, "open", disk.open, raising=False)
+    monkeypatch.setattr(rotation, "open", disk.open, raising=False)
     disk.full = True
-    log = mcaplog.McapLog(tmp_path, "controller", retry_interval_s=0.05)     # no traceback, no exception
+    log = writer.McapLog(tmp_path, "controller", retry_interval_s=0.05)     # no traceback, no exception
     assert log.failing and "No space left" in log.stats().error
     assert not (tmp_path / "controller.mcap").exists()                       # no 0-byte file left
     log.write("/controller/sample", {"counter": 0})
@@ -356,15 +357,15 @@ def test_6_enospc_at_start_leaves_no_empty_file_and_logging_starts_when_space_re
                                          "dz_s_mps": 0.0, "i_meas_a": 0.0})
     st = log.close()
     assert st.failures == 1 and st.resumed == 1
-    msgs = list(mcaplog.iter_messages(st.path, ["/controller/sample"]))
+    msgs = list(reader.iter_messages(st.path, ["/controller/sample"]))
     assert len(msgs) == 10
 
 
 def test_6_daemon_keeps_controlling_reports_the_log_state_and_resumes(tmp_path, monkeypatch):
-    from mrd import mcaplog
+    from mrd.log import reader, rotation, writer
     disk = _Disk()
-    monkeypatch.setattr(mcaplog, "open", disk.open, raising=False)
-    sink = mcaplog.McapLog(tmp_path, "controller", retry_interval_s=0.05, flush_interval_s=0.01)
+    monkeypatch.setattr(rotation, "open", disk.open, raising=False)
+    sink = writer.McapLog(tmp_path, "controller", retry_interval_s=0.05, flush_interval_s=0.01)
     bus = FakeBus()
     d = ControllerDaemon(SCHEMA.load(None, []), bus, Codec(), sink)
     feed_samples(d, range(0, 100))
@@ -388,7 +389,7 @@ def test_6_daemon_keeps_controlling_reports_the_log_state_and_resumes(tmp_path, 
     st = sink.close()
     assert summary["log"]["failures"] == 1 and summary["log"]["resumed"] == 1
     assert "log ok" in d.status_line()
-    steps = {p: sum(1 for _ in mcaplog.iter_messages(p, ["/controller/step"])) for p in st.files}
+    steps = {p: sum(1 for _ in reader.iter_messages(p, ["/controller/step"])) for p in st.files}
     assert len(st.files) == 3, st.files                           # first file, resumed file, rotated file
     assert all(n > 0 for n in steps.values()), steps              # no empty file
     assert list(steps.values())[-1] >= 90
@@ -544,7 +545,7 @@ def test_10_a_failed_bus_open_leaves_no_log_behind_so_a_retry_is_the_same_failur
 # ------------------------------------------------------------------ 11
 @pytest.mark.parametrize("signals", [("SIGTERM",) * 3, ("SIGINT",) * 2, ("SIGINT", "SIGTERM", "SIGINT", "SIGHUP")])
 def test_11_repeated_signals_finish_the_same_clean_shutdown(tmp_path, signals):
-    from mrd.mcaplog import LogReadReport, iter_messages
+    from mrd.log.reader import LogReadReport, iter_messages
     for i in range(2):
         d = tmp_path / f"run{i}"
         p = subprocess.Popen([sys.executable, "-m", "service", "--bus", f"virtual:sig{i}", "--log-dir", str(d),

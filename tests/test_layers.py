@@ -38,7 +38,7 @@ def test_every_floor_imports_only_downward_and_the_library_has_no_cycle():
     ("mrd/timing.py", "import tools.sim", "Floors import only downward"),            # library -> tools
     ("cores/plant.py", "from service import daemon", "Floors import only downward"),  # core -> process
     ("service/daemon.py", "import plant_emulator.emulator", "Floors import only downward"),  # sibling processes
-    ("mrd/logschemas.py", "from mrd import mcaplog", "No import cycles inside the library"),  # a circle
+    ("mrd/logschemas.py", "from mrd.log import writer", "No import cycles inside the library"),  # a circle
 ])
 def test_a_deliberate_violation_breaks_the_contract(tmp_path, victim, upward, contract):
     _copy_tree(tmp_path)

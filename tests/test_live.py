@@ -175,7 +175,7 @@ def test_foxglove_clients_during_a_lockstep_run(tmp_path):
     from _netns import run_in_netns
     from test_two_process import sim_commands
 
-    from mrd.mcaplog import read_metadata
+    from mrd.log.reader import read_metadata
 
     duration = 3.0
     params = {"out": str(tmp_path), "cport": 8765, "pport": 8766, "duration": duration, "churn": 40}

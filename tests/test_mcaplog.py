@@ -1,4 +1,4 @@
-"""Tests of mrd.mcaplog and mrd.logschemas: the run-log format every process writes (SPEC section 7).
+"""Tests of mrd.log (writer, readers) and mrd.logschemas: the run-log format every process writes (SPEC section 7).
 
 Guards: every channel's messages round-trip and validate against their JSON Schema; a SIGKILLed writer
 leaves a file that we and mcap's own NonSeekingReader read up to near the kill; a cut file is reported
@@ -22,8 +22,9 @@ import pytest
 from mcap.reader import NonSeekingReader
 
 from mrd import logschemas
-from mrd.mcaplog import (LogError, LogReadReport, McapLog, encode_message, iter_log, iter_messages,
-                         read_attachments, read_log, read_metadata)
+from mrd.log.format import LogError, encode_message
+from mrd.log.reader import LogReadReport, iter_log, iter_messages, read_attachments, read_log, read_metadata
+from mrd.log.writer import McapLog
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -177,7 +178,7 @@ def test_header_metadata_and_attachments(tmp_path):
 # A child process writes ~5 messages per ms on absolute 1 ms deadlines and reports its count.
 _KILL_CHILD = r"""
 import sys, time
-from mrd.mcaplog import McapLog
+from mrd.log.writer import McapLog
 log = McapLog(sys.argv[1], "killed", flush_interval_s=0.2)
 sample = {"counter": 0, "z_def_m": 0.01, "v_def_mps": 0.1, "f_d_n": 100.0, "z_s_m": 0.0, "dz_s_mps": 0.0, "i_meas_a": 1.0}
 frame = {"timestamp_s": 0.0, "arbitration_id": 0x101, "is_extended": False, "is_rx": True, "dlc": 8, "data": "00" * 8}

@@ -28,7 +28,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mrd import cli
-from mrd.mcaplog import McapLog, read_log
+from mrd.log.reader import read_log
+from mrd.log.writer import McapLog
 from tools import core_replay as rp
 from tools import replay as replay_cli
 from tools.step_compare import Comparator

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from tools import figures, report, rig_metrics, run_data
-from mrd.mcaplog import McapLog
+from mrd.log.writer import McapLog
 from mrd.params import G_MPS2, PAPER
 from tools.sim import metrics, run
 from cores.scenarios import load_scenario

@@ -92,7 +92,7 @@ def test_realtime_over_udp_multicast(tmp_path):
 
 @pytest.mark.netns
 def test_faults_are_detected_counted_and_ridden_through(tmp_path):
-    from mrd.mcaplog import iter_log
+    from mrd.log.reader import iter_log
 
     r = run_pair(tmp_path, "faults", "realtime")
     assert r["plant_rc"] == 0 and r["controller_rc"] == 0, r["controller_stderr"] + r["plant_stderr"]
@@ -135,7 +135,7 @@ def test_plant_sighup_rotates_its_log_without_losing_a_sample(tmp_path):
     import sys
 
     from _pair import REPO, SPEC, require_netns
-    from mrd.mcaplog import iter_log, read_log
+    from mrd.log.reader import iter_log, read_log
     from mrd.netns import netns_argv
 
     require_netns()
@@ -167,7 +167,8 @@ wait $C
 def test_periodic_rotation_bounds_each_file_and_loses_no_step(tmp_path):
     """log.rotate_minutes starts new files on its own (the writer's chunk index, kept in memory until a
     file is closed, stays bounded on long runs); no step is lost across the files."""
-    from mrd.mcaplog import McapLog, iter_log
+    from mrd.log.reader import iter_log
+    from mrd.log.writer import McapLog
 
     ccfg = CTRL_SCHEMA.load(None, ["log.rotate_minutes=0.004"])        # every 0.24 s
     pcfg = PLANT_SCHEMA.load(None, ["run.mode=realtime", "scenario.duration_s=1.0", "log.enabled=false"])
@@ -237,7 +238,7 @@ def test_realtime_plant_applies_each_command_at_its_arrival(tmp_path, delay_ms):
     its arrival (the interface's receive stamp, in plant time) plus run.command_delay_ms; the exceptions
     (received too late for the period it arrived in, or in a period stretched by a deadline slip) are
     counted in the summary (commands queued before the first period act from t = 0 and are left out)."""
-    from mrd.mcaplog import iter_log
+    from mrd.log.reader import iter_log
 
     r = run_pair(tmp_path, "iso-c", "realtime", 1.0, plant_args=["--set", f"run.command_delay_ms={delay_ms}"])
     assert r["plant_rc"] == 0 and r["controller_rc"] == 0, r["controller_stderr"] + r["plant_stderr"]

@@ -205,6 +205,6 @@ def test_daemons_run_under_their_units_restrictions(tmp_path):
     assert r["plant-summary"]["lockstep_timeouts"] == 0
     assert r["commands"] == sim_commands("bump", 0.5)
     assert r["controller-summary"]["counters"]["rejected"] == 0
-    from mrd.mcaplog import read_metadata
+    from mrd.log.reader import read_metadata
     live = read_metadata(tmp_path / "controller.mcap")["mrd.live"]
     assert live["errors"] == "0" and int(live["offered"]) > 0, live

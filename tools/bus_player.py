@@ -49,7 +49,8 @@ def play_to_bus(path: str | Path, spec: str | None, speed: float = 1.0, topic: s
     python-can bus (not shut down here); else `spec` is opened with `mrd.wire.bus.open_bus`.
     """
     from mrd.canio import dict_to_frame
-    from mrd.mcaplog import LogError, LogReadReport, iter_messages, read_metadata
+    from mrd.log.format import LogError
+    from mrd.log.reader import LogReadReport, iter_messages, read_metadata
     from mrd.timing import Histogram, sleep_until_ns
     from mrd.wire.bus import open_bus
     from mrd.wire.traffic import TxStats, send_frame

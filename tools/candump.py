@@ -20,7 +20,8 @@ from typing import Any, Iterable, TextIO
 
 from mrd import cli
 from mrd import logschemas
-from mrd.mcaplog import LogError, LogReadReport, iter_messages
+from mrd.log.format import LogError
+from mrd.log.reader import LogReadReport, iter_messages
 
 __all__ = ["format_candump_line", "export_candump", "main"]
 

@@ -159,7 +159,8 @@ def replay(path: str | Path, overrides: Iterable[str] = (), comparator: Comparat
     """
     from mcap.records import Attachment, Metadata
 
-    from mrd.mcaplog import LogError, LogReadReport, iter_messages
+    from mrd.log.format import LogError
+    from mrd.log.reader import LogReadReport, iter_messages
     from service.config import core_config
     from cores.controller import ControllerCore
     from service.daemon import step_record
@@ -286,7 +287,8 @@ class _WhatIfWriter:
     """The what-if MCAP: logged samples, replayed steps at the original log times, modified config."""
 
     def __init__(self, out: Path, src: Path, cfg, overrides: list[str], attachments, metadata: dict):
-        from mrd.mcaplog import LogError, McapLog
+        from mrd.log.format import LogError
+        from mrd.log.writer import McapLog
 
         if out.resolve() == src.resolve():
             raise cli.UsageError(f"--out {out} is the input file: choose another name")

@@ -188,7 +188,8 @@ def daemon_replay(path: str | Path, overrides: Iterable[str] = (),
     from mcap.records import Attachment
 
     from mrd.canio import dict_to_frame
-    from mrd.mcaplog import LogError, LogReadReport, iter_messages
+    from mrd.log.format import LogError
+    from mrd.log.reader import LogReadReport, iter_messages
     from mrd.wire.codec import Codec
     from service.daemon import ControllerDaemon
     from tools.core_replay import load_logged_config

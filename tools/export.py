@@ -42,7 +42,8 @@ import can
 
 from mrd import cli, logschemas
 from mrd.canio import MCAPReader
-from mrd.mcaplog import LogError, LogReadReport, read_attachments
+from mrd.log.format import LogError
+from mrd.log.reader import LogReadReport, read_attachments
 
 PROG = "mrd-export"
 FORMATS = {".blf": "Vector BLF", ".asc": "Vector ASC", ".mf4": "ASAM MDF4 with DBC signals",

@@ -107,7 +107,8 @@ def _main(argv: list[str]) -> int:
     check_output_file(str(args.out) if args.out else None, "--out")
 
     if args.print_config is not None:
-        from mrd.mcaplog import LogError, read_attachments
+        from mrd.log.format import LogError
+        from mrd.log.reader import read_attachments
         try:
             att = [a for a in read_attachments(args.log) if a.name == "config.json"]
         except LogError as e:

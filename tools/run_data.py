@@ -157,7 +157,8 @@ def _vec(v, n: int) -> list[float]:
 
 def _read_topic(path: Path, topic: str, what: str, missing: list[str]) -> list[tuple[int, dict]]:
     """(log_time_ns, message) of `topic` in file order; notes in `missing` what was absent or cut."""
-    from mrd.mcaplog import LogError, LogReadReport, iter_log
+    from mrd.log.format import LogError
+    from mrd.log.reader import LogReadReport, iter_log
 
     if not path.exists():
         missing.append(f"{what}: {path.name} is missing")

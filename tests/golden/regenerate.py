@@ -48,7 +48,7 @@ def lockstep_run(folder: str | Path, duration_s: float = GOLDEN_DURATION_S, scen
     """
     import can
 
-    from mrd.mcaplog import McapLog
+    from mrd.log.writer import McapLog
     from mrd.wire.codec import Codec
     from plant_emulator.emulator import SCHEMA as PS
     from plant_emulator.emulator import PlantEmulator

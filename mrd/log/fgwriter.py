@@ -1,4 +1,4 @@
-"""foxglove-sdk's compiled MCAP writer behind the subset of `mcap.writer.Writer` that `mrd.mcaplog` uses.
+"""foxglove-sdk's compiled MCAP writer behind the subset of `mcap.writer.Writer` that `mrd.log.writer.McapLog` uses.
 
 Why: on the writer thread, `mcap.writer.Writer.add_message` is pure Python (about 9 us a message here,
 holding the GIL the 1 kHz loop needs); foxglove-sdk's Rust writer takes the encoded bytes in about 2 us

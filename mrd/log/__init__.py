@@ -1,0 +1,10 @@
+"""MCAP run logs (SPEC section 7), by job:
+
+- `format`: constants, `LogError`, compression, the JSON encoding of messages;
+- `writer`: `McapLog`, the non-blocking writer for the 1 kHz loop (with `writerthread`, its background
+  thread, and `rotation`, its files: start, finish, rotate, resume after a failure; `LogRotator`);
+- `fgwriter`: foxglove-sdk's compiled MCAP writer (`log.backend=foxglove`);
+- `records`: a tolerant struct-based MCAP record parser; `reader`: the readers (`iter_messages`, ...).
+
+Import from the module that defines a name; this package re-exports nothing.
+"""

@@ -1,0 +1,355 @@
+"""A small struct-based MCAP record parser for the readers of `mrd.log.reader` (SPEC section 7).
+
+It streams a file record by record, so complete, still-being-written and truncated (killed) files all
+read up to their last complete chunk, and it reads around damage: a chunk failing its CRC or its
+decompression is skipped, a damaged record header makes it resynchronise on the next intact chunk. What
+it finds is written into the `mrd.log.reader.LogReadReport` it is given (`report`, duck-typed here so
+the reader imports this module and not the other way round).
+
+Why not mcap's StreamReader: it costs ~40 us per message record in pure Python (replay reads ~5 records
+per controller step), and it raises at the first damage.
+"""
+
+from __future__ import annotations
+
+import os
+import struct
+from typing import IO, Any, Iterator
+
+from mcap.exceptions import McapError
+from mcap.records import Attachment, Channel, Footer, Message, Metadata, Schema, Statistics
+
+from mrd.log.format import LogError
+
+__all__ = ["open_checked", "records", "is_file", "TRUNCATION_ERRORS"]
+
+
+def _truncation_errors() -> tuple[type[BaseException], ...]:
+    errs: list[type[BaseException]] = [struct.error, McapError, EOFError, ValueError, UnicodeDecodeError,
+                                       KeyError, IndexError, MemoryError]
+    try:
+        import zstandard
+        errs.append(zstandard.ZstdError)
+    except ImportError:
+        pass
+    try:
+        import lz4.frame  # noqa: F401  lz4 raises RuntimeError on a cut frame
+        errs.append(RuntimeError)
+    except ImportError:
+        pass
+    return tuple(errs)
+
+
+TRUNCATION_ERRORS = _truncation_errors()
+
+
+def is_file(src: Any) -> bool:
+    return hasattr(src, "read") and not isinstance(src, (str, os.PathLike))
+
+
+def _source_name(src: Any) -> str:
+    return str(getattr(src, "name", "<file object>")) if is_file(src) else str(src)
+
+
+def open_checked(src: Any) -> IO[bytes]:
+    """Open `src` (a path, or a binary file object: rewound when seekable) after checking the MCAP magic.
+
+    LogError (one line) otherwise. A file object is returned as it is (positioned after the magic) and
+    left open on error; the caller closes only what this opened.
+    """
+    p = _source_name(src)
+    if is_file(src):
+        f = src
+        if getattr(f, "closed", False):
+            raise LogError(f"cannot read log {p}: the file object is closed")
+        if f.seekable():
+            f.seek(0)
+    else:
+        import stat
+
+        try:
+            st = os.stat(src)
+            if stat.S_ISDIR(st.st_mode):
+                raise LogError(f"{p} is a folder, not an MCAP log; pass a .mcap file")
+            if not stat.S_ISREG(st.st_mode):
+                raise LogError(f"{p} is not a regular file (a device, FIFO or socket); pass a .mcap log")
+            f = open(src, "rb")
+        except OSError as e:
+            raise LogError(f"cannot read log {p}: {e.strerror or e}") from None
+    try:
+        head = f.read(8)
+    except OSError as e:
+        if not is_file(src):
+            f.close()
+        raise LogError(f"cannot read log {p}: {e.strerror or e}") from None
+    if isinstance(head, str):
+        raise LogError(f"cannot read log {p}: the file object is in text mode; open it with 'rb'")
+    if head != b"\x89MCAP0\r\n":
+        if not is_file(src):
+            f.close()
+        if len(head) < 8:
+            raise LogError(f"{p} is not an MCAP file ({len(head)} bytes, too short for the magic); "
+                           "was the writer killed before it started?")
+        raise LogError(f"{p} is not an MCAP file (bad magic {head!r}); pass a .mcap log")
+    return f
+
+
+_MAGIC = b"\x89MCAP0\r\n"
+_REC_HEAD = struct.Struct("<BQ")            # opcode, record length
+_CHUNK_HEAD = struct.Struct("<QQQII")       # start, end, uncompressed size, uncompressed crc, compression len
+_MSG_HEAD = struct.Struct("<HIQQ")          # channel id, sequence, log time, publish time
+_OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 0x02, 0x03, 0x04, 0x05, 0x06
+_OP_MESSAGE_INDEX, _OP_ATTACHMENT, _OP_STATISTICS, _OP_METADATA, _OP_DATA_END = 0x07, 0x09, 0x0B, 0x0C, 0x0F
+_RECORD_LIMIT = 1 << 30                     # a damaged length field must not make us allocate gigabytes
+
+
+def _parse(cls: Any, body: bytes) -> Any:
+    from io import BytesIO
+
+    from mcap.data_stream import ReadDataStream
+    return cls.read(ReadDataStream(BytesIO(body)))
+
+
+def _decompress(compression: str, data: bytes, size: int) -> bytes:
+    if compression == "zstd":
+        import zstandard
+        return zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
+    if compression == "lz4":
+        import lz4.frame
+        return lz4.frame.decompress(data)
+    if compression == "":
+        return data
+    raise McapError(f"unsupported chunk compression {compression!r}")
+
+
+def _chunk_data(body: bytes) -> tuple[bytes, str | None]:
+    """(uncompressed records, None) of one Chunk record body, or (what could be decompressed, why the
+    CRC check failed). Raises for a chunk that cannot even be decompressed."""
+    import zlib
+
+    _, _, size, crc, clen = _CHUNK_HEAD.unpack_from(body, 0)
+    if size > _RECORD_LIMIT or clen > 64:
+        raise McapError(f"chunk header is damaged (size {size}, compression name of {clen} bytes)")
+    compression = body[32:32 + clen].decode()
+    (rlen,) = struct.unpack_from("<Q", body, 32 + clen)
+    data = _decompress(compression, body[40 + clen:40 + clen + rlen], size)
+    if crc and zlib.crc32(data) != crc:
+        return data, f"chunk CRC mismatch (expected {crc:#010x}, got {zlib.crc32(data):#010x})"
+    return data, None
+
+
+def _count_messages(data: bytes) -> int:
+    """Message records in (possibly damaged) chunk records, counted as far as they parse."""
+    pos, n, count = 0, len(data), 0
+    try:
+        while pos + 9 <= n:
+            op, ln = _REC_HEAD.unpack_from(data, pos)
+            pos += 9 + ln
+            if pos > n:
+                break
+            count += op == _OP_MESSAGE
+    except struct.error:
+        pass
+    return count
+
+
+def _chunk_records(body: bytes) -> Iterator[Any]:
+    """The Schema, Channel and Message records of one Chunk record body (CRC checked)."""
+    data, bad = _chunk_data(body)
+    if bad:
+        raise McapError(bad)
+    return _records_of(data)
+
+
+def _records_of(data: bytes) -> Iterator[Any]:
+    head, msg_head = _REC_HEAD.unpack_from, _MSG_HEAD.unpack_from
+    pos, n = 0, len(data)
+    while pos < n:
+        op, ln = head(data, pos)
+        pos += 9
+        if op == _OP_MESSAGE:
+            ch, seq, lt, pt = msg_head(data, pos)
+            yield Message(channel_id=ch, sequence=seq, log_time=lt, publish_time=pt, data=data[pos + 22:pos + ln])
+        elif op == _OP_CHANNEL:
+            yield _parse(Channel, data[pos:pos + ln])
+        elif op == _OP_SCHEMA:
+            yield _parse(Schema, data[pos:pos + ln])
+        pos += ln
+    if pos != n:
+        raise McapError("chunk records overrun the chunk")
+
+
+def _resync(f: IO[bytes], start: int, size: int, report: Any) -> int | None:
+    """After a record whose length field is damaged: the offset of the next chunk record at or after
+    `start` that decompresses and passes its CRC, or None when there is none. Reads the file from
+    `start` in blocks; only runs on damage."""
+    block = 1 << 20
+    pos = start
+    while pos < size:
+        f.seek(pos)
+        buf = f.read(block + 9)
+        i = buf.find(bytes((_OP_CHUNK,)))
+        while i != -1 and i + 9 <= len(buf):
+            (ln,) = struct.unpack_from("<Q", buf, i + 1)
+            at = pos + i
+            if 40 <= ln <= size - at - 9:
+                f.seek(at + 9)
+                body = f.read(ln)
+                try:
+                    _, bad = _chunk_data(body)
+                except TRUNCATION_ERRORS:
+                    bad = "bad"
+                if not bad:
+                    report.skipped_bytes += at - start
+                    f.seek(at)
+                    return at
+            i = buf.find(bytes((_OP_CHUNK,)), i + 1)
+        pos += block
+    report.skipped_bytes += size - start
+    return None
+
+
+def _summary_channels(f: IO[bytes], size: int) -> tuple[list[Any], bool]:
+    """(Schema and Channel records of the summary section, whether the file ends with a footer) of a
+    closed file, so that messages whose channel was defined in a damaged chunk still get their topic,
+    and a record running past the footer is known to be damage, not a cut. ([], False) when absent."""
+    try:
+        if size < 8 + 9 + 20 + 8:
+            return [], False
+        f.seek(size - 8 - 20 - 9)
+        tail = f.read(9 + 20 + 8)
+        op, ln = _REC_HEAD.unpack_from(tail, 0)
+        if op != _OP_FOOTER or ln != 20 or tail[-8:] != _MAGIC:
+            return [], False
+        summary_start, _, _ = struct.unpack_from("<QQI", tail, 9)
+        if not 8 < summary_start < size:
+            return [], True
+        f.seek(summary_start)
+        data = f.read(min(size - summary_start, _RECORD_LIMIT))
+        out, pos = [], 0
+        while pos + 9 <= len(data):
+            op, ln = _REC_HEAD.unpack_from(data, pos)
+            body = data[pos + 9:pos + 9 + ln]
+            if op in (_OP_SCHEMA, _OP_CHANNEL):
+                out.append(_parse(_PARSED[op], body))
+            elif op == _OP_FOOTER:
+                break
+            pos += 9 + ln
+        return out, True
+    except TRUNCATION_ERRORS:
+        return [], False
+    finally:
+        f.seek(8)
+
+
+def records(path: str | os.PathLike | IO[bytes], report: Any) -> Iterator[Any]:
+    """Yield the MCAP records of `path` in file order; stop quietly at a cut end, skip damage.
+
+    `path` may be an open binary file object (rewound when seekable; left open): every reader here
+    takes one, like python-can's readers.
+
+    Chunk contents come out as their Schema, Channel and Message records; message indexes and other
+    summary-only records are skipped. LogError (one line) when the file is missing, empty or not
+    MCAP. Sets report.complete when the footer (and trailing magic) is reached, report.truncated and
+    report.error when the file ends early. CRCs are checked: a chunk that fails its CRC, its
+    decompression or its parse is skipped and counted (report.damaged, damaged_chunks, skipped_messages,
+    damage), and the read goes on with the next record; a record whose length field is damaged makes the
+    reader resynchronise on the next chunk that passes its CRC (report.skipped_bytes). The Schema and
+    Channel records of a closed file's summary are yielded first, so a damaged chunk does not take the
+    topics of later messages with it.
+    A small struct-based parser rather than mcap's StreamReader, which costs ~40 us per message
+    record in pure Python (replay reads ~5 records per controller step).
+    """
+    import zlib
+    import contextlib
+
+    report.path = _source_name(path)
+    f = open_checked(path)
+
+    def cut(why: str) -> None:
+        report.truncated, report.error = True, why
+
+    with (contextlib.nullcontext(f) if is_file(path) else f):
+        try:
+            size = f.seek(0, 2) if f.seekable() else None
+            f.seek(8)
+        except (OSError, ValueError):
+            size = None
+        summary, footer_ok = _summary_channels(f, size) if size is not None else ([], False)
+        yield from summary
+        read = f.read
+        crc = zlib.crc32(_MAGIC)
+        crc_valid = True
+        data_section = True
+        offset = 8
+        while True:
+            head = read(9)
+            if len(head) < 9:
+                cut(f"file ends at byte {offset + len(head)} without a footer (writer killed or file cut)")
+                return
+            op, length = _REC_HEAD.unpack(head)
+            if length > _RECORD_LIMIT or (op not in _KNOWN_OPS and data_section) or \
+                    (footer_ok and offset + 9 + length > size - 8):
+                # a damaged length or opcode: find the next intact chunk
+                report.note_damage(f"record at byte {offset}: damaged header (opcode {op:#04x}, length {length})")
+                nxt = _resync(f, offset + 1, size, report) if size is not None else None
+                crc_valid = False
+                if nxt is None:
+                    cut(f"no intact record after the damage at byte {offset}")
+                    return
+                offset = nxt
+                continue
+            body = read(length)
+            if len(body) < length:
+                cut(f"record at byte {offset} is cut ({len(body)} of {length} bytes; writer killed or file cut)")
+                return
+            try:
+                if op == _OP_DATA_END:
+                    (want,) = struct.unpack_from("<I", body, 0)
+                    if want and want != crc and crc_valid and not report.damaged:
+                        report.note_damage(f"data section CRC mismatch (expected {want:#010x}, got {crc:#010x})")
+                    data_section = False
+                elif data_section:
+                    crc = zlib.crc32(body, zlib.crc32(head, crc))
+                if op == _OP_CHUNK:
+                    try:
+                        data, bad = _chunk_data(body)
+                    except TRUNCATION_ERRORS as e:
+                        data, bad = b"", f"{type(e).__name__}: {e}" if str(e) else type(e).__name__
+                    if bad is None:
+                        try:
+                            recs = list(_records_of(data))
+                        except TRUNCATION_ERRORS as e:
+                            bad = f"records do not parse ({type(e).__name__})"
+                    if bad is not None:
+                        report.damaged_chunks += 1
+                        report.skipped_messages += _count_messages(data)
+                        report.note_damage(f"chunk at byte {offset} skipped: {bad}")
+                        recs = ()
+                elif op == _OP_MESSAGE:
+                    ch, seq, lt, pt = _MSG_HEAD.unpack_from(body, 0)
+                    recs = [Message(channel_id=ch, sequence=seq, log_time=lt, publish_time=pt, data=body[22:])]
+                elif op in _PARSED:
+                    recs = [_parse(_PARSED[op], body)]
+                else:
+                    recs = ()
+            except TRUNCATION_ERRORS as e:
+                report.note_damage(f"record at byte {offset} (opcode {op:#04x}) skipped: "
+                                   + (f"{type(e).__name__}: {e}" if str(e) else type(e).__name__))
+                recs = ()
+            yield from recs
+            offset += 9 + length
+            if op == _OP_FOOTER:
+                tail = read(8)
+                if tail != _MAGIC:
+                    cut(f"trailing magic after the footer is damaged ({tail!r})")
+                    return
+                report.complete = True
+                return
+
+
+_KNOWN_OPS = frozenset(range(0x01, 0x10))
+
+
+_PARSED = {_OP_FOOTER: Footer, _OP_SCHEMA: Schema, _OP_CHANNEL: Channel, _OP_ATTACHMENT: Attachment,
+           _OP_STATISTICS: Statistics, _OP_METADATA: Metadata}
