@@ -39,6 +39,7 @@ def open_run_log(log_dir: str | None, cfg, name: str, **mcap_kw):
     """
     from mrd.live import LiveError, open_live
     from mrd.log.format import LogError
+    from mrd.log.shmlog import SHM_BACKENDS, ShmLog
     from mrd.log.writer import McapLog
 
     if not cfg["log.enabled"]:
@@ -47,7 +48,12 @@ def open_run_log(log_dir: str | None, cfg, name: str, **mcap_kw):
         return None
     folder = run_folder(log_dir, cfg)
     try:
-        sink = McapLog(folder, name, config=cfg.as_dict(), run_id=folder.name, backend=cfg["log.backend"], **mcap_kw)
+        backend = cfg["log.backend"]
+        if backend in SHM_BACKENDS:       # a shared-memory ring drained by a logger process (mrd.log.shmlog)
+            sink = ShmLog(folder, name, config=cfg.as_dict(), run_id=folder.name, backend=backend,
+                          ring_kib=cfg["log.shm_ring_kib"], nice=cfg["log.shm_nice"], **mcap_kw)
+        else:
+            sink = McapLog(folder, name, config=cfg.as_dict(), run_id=folder.name, backend=backend, **mcap_kw)
     except LogError as e:
         raise cli.InputError(str(e)) from None
     try:
@@ -101,8 +107,14 @@ def daemon_params(log_name: str, fifo_priority: int) -> list[Param]:
         Param("log.run_id", str, "", "", "run folder name; empty: UTC time stamp"),
         Param("log.enabled", bool, True, "", f"write {log_name}.mcap"),
         Param("log.frames", bool, True, "", "log every CAN frame received and sent"),
-        Param("log.backend", str, "mcap", "", "MCAP writer on the log's writer thread: mcap (Python) or foxglove "
-              "(foxglove-sdk's compiled writer; MCAP sequence numbers per channel)", choices=("mcap", "foxglove")),
+        Param("log.backend", str, "mcap", "", "how the log is written: mcap (the Python writer on a thread of the "
+              "daemon), foxglove (foxglove-sdk's compiled writer on that thread; MCAP sequence numbers per channel), "
+              "shm or shm-foxglove (a shared-memory ring drained by a logger process writing with the one or the "
+              "other; docs/timing.md)", choices=("mcap", "foxglove", "shm", "shm-foxglove")),
+        Param("log.shm_ring_kib", int, 8192, "KiB", "size of the shared-memory ring of log.backend=shm (8 MiB: about "
+              "5 s of a controller's full log); a full ring drops and counts", min=64, max=1 << 20),
+        Param("log.shm_nice", int, 5, "", "niceness of the logger process of log.backend=shm (it yields the cores "
+              "to the loops; the ring holds what it has not written yet)", min=0, max=19),
         Param("log.rotate_minutes", float, 60.0, "min", "start a new MCAP file this often (bounds the writer's index "
               "memory on long runs, about 17 MB per hour of file); 0: only on SIGHUP", min=0.0, max=1e6),
         Param("realtime.sched_fifo", bool, False, "", "ask for SCHED_FIFO (warning when not permitted)"),

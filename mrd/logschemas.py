@@ -310,3 +310,59 @@ def migrate_step(rec: dict) -> dict:
     for old in DROPPED_STEP_FIELDS:
         rec.pop(old, None)
     return rec
+
+
+# -- the compact per-step record (issue 13, log.record=compact) -------------------------------------
+# One message a step instead of /controller/sample + /controller/step: the same numbers in flat arrays
+# (no repeated keys). The readers (mrd.log.reader) expand it back into the two full records, so replay,
+# the report and every tool read either kind of log unchanged. The raw frames stay on /can/rx, /can/tx.
+TOPIC_STEP_COMPACT = "/controller/step_compact"
+SAMPLE_KEYS = ("z_def_m", "v_def_mps", "f_d_n", "z_s_m", "dz_s_mps", "i_meas_a", "dt_s")
+STEP_COMPACT = _schema(
+    "mrd.step_compact",
+    "One controller step with its sample, in flat arrays; readers expand it into a mrd.sample and a mrd.step "
+    "record (mrd.logschemas.expand_step_compact).",
+    {
+        "k": _int("controller step index since start (mrd.step step)", 0),
+        "c": _int("sample counter this step answers", 0),
+        "in": _vec(7, "the sample: [z_def_m, v_def_mps, f_d_n, z_s_m, dz_s_mps, i_meas_a, dt_s]"),
+        "rs": {**BOOL, "description": "first sample after a gap (mrd.sample restart)"},
+        "out": _vec(11, "[s1, current_cmd_a, theta_hat (3), W_hat (4), excitation, excitation_control]"),
+        "fd": {"type": "array", "items": BOOL, "description": "frozen_damper"},
+        "fc": {"type": "array", "items": BOOL, "description": "frozen_control"},
+        "f": _int("core fault bits (mrd.step faults)"),
+        "m": {"type": ["string", "integer"], "description": "controller mode (mrd.step mode)"},
+        "t": {"type": "array", "items": INT, "minItems": 3, "maxItems": 3,
+              "description": "wall-clock timing [t_rx_ns, compute_ns, latency_ns]; replay ignores it"},
+    },
+    ["k", "c", "in", "rs", "out", "fd", "fc", "f", "m"],
+)
+register_topic(TOPIC_STEP_COMPACT, "mrd.step_compact", STEP_COMPACT)
+
+
+def compact_step(step: int, s, r, dt_s: float, restart: bool, mode: str, timing: tuple[int, int, int]) -> dict:
+    """The compact record of core result `r` for sample `s` (the fields of mrd.sample and mrd.step)."""
+    w = r.W
+    return {"k": step, "c": s.counter,
+            "in": [s.z_def_m, s.v_def_mps, s.f_d_n, s.z_s_m, s.dz_s_mps, s.i_meas_a, dt_s], "rs": restart,
+            "out": [r.s1, r.current_a, *r.theta, *(w if w else (float("nan"),) * 4), r.excitation,
+                    r.excitation_control],
+            "fd": list(r.frozen_damper), "fc": list(r.frozen_control), "f": r.faults, "m": mode, "t": list(timing)}
+
+
+def expand_step_compact(d: dict) -> list[tuple[str, str, dict]]:
+    """[(topic, schema name, record)] of a decoded compact record: the /controller/sample and
+    /controller/step records the full log would hold (step records as service.daemon.step_record)."""
+    x, o = d["in"], d["out"]
+    sample = {"counter": d["c"], **dict(zip(SAMPLE_KEYS, x)), "restart": d["rs"]}
+    step = {"step": d["k"], "counter": d["c"], "s1": o[0], "current_cmd_a": o[1], "current_applied_a": x[5],
+            "theta_hat": o[2:5], "W_hat": o[5:9], "excitation": o[9], "excitation_control": o[10],
+            "frozen_damper": d["fd"], "frozen_control": d["fc"], "faults": d["f"], "mode": d["m"]}
+    t = d.get("t")
+    if t is not None:
+        step["timing"] = {"t_rx_ns": t[0], "compute_ns": t[1], "latency_ns": t[2]}
+    return [(TOPIC_SAMPLE, "mrd.sample", sample), (TOPIC_STEP, "mrd.step", step)]
+
+
+#: schema name -> (expander, topics it yields): records the readers expand (mrd.log.reader)
+EXPANDERS = {"mrd.step_compact": (expand_step_compact, frozenset((TOPIC_SAMPLE, TOPIC_STEP)))}

@@ -42,7 +42,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 
-from mrd.logschemas import sent_frame
+from mrd.logschemas import TOPIC_STEP_COMPACT, compact_step, sent_frame
 from mrd.logsetup import RateLimitedLogger
 from mrd.sdnotify import Notifier
 from mrd.log.rotation import LogRotator
@@ -150,6 +150,7 @@ class ControllerDaemon(StatusReports):
         self.prev_tx_errors = 0
         self.log = log_sink
         self.log_frames = bool(cfg["log.frames"]) and log_sink is not None
+        self.log_compact = cfg["log.record"] == "compact"
         self.notifier = notifier or Notifier(None)
         self.clock = clock
         self.dt_s = cfg["timing.period_ms"] * 1e-3
@@ -362,11 +363,15 @@ class ControllerDaemon(StatusReports):
             w = self.log.write
             if self.log_frames:
                 w("/can/tx", sent_frame(fid, data, wall), wall)
-            w("/controller/sample", {"counter": s.counter, "z_def_m": s.z_def_m, "v_def_mps": s.v_def_mps,
-                                     "f_d_n": s.f_d_n, "z_s_m": s.z_s_m, "dz_s_mps": s.dz_s_mps,
-                                     "i_meas_a": s.i_meas_a, "dt_s": dt_s, "restart": restart}, wall)
-            w("/controller/step", step_record(self.step_index, s, r, self.law_name,
-                                              {"t_rx_ns": t_rx_ns, "compute_ns": t1 - t0, "latency_ns": lat}), wall)
+            if self.log_compact:     # log.record=compact: one record (readers expand it into the two below)
+                w(TOPIC_STEP_COMPACT, compact_step(self.step_index, s, r, dt_s, restart, self.law_name,
+                                                   (t_rx_ns, t1 - t0, lat)), wall)
+            else:
+                w("/controller/sample", {"counter": s.counter, "z_def_m": s.z_def_m, "v_def_mps": s.v_def_mps,
+                                         "f_d_n": s.f_d_n, "z_s_m": s.z_s_m, "dz_s_mps": s.dz_s_mps,
+                                         "i_meas_a": s.i_meas_a, "dt_s": dt_s, "restart": restart}, wall)
+                w("/controller/step", step_record(self.step_index, s, r, self.law_name,
+                                                  {"t_rx_ns": t_rx_ns, "compute_ns": t1 - t0, "latency_ns": lat}), wall)
             ph.add(P_LOG, clock() - t_sent)
         self.step_index += 1
 

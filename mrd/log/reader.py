@@ -18,6 +18,7 @@ from typing import IO, Any, Callable, Iterable, Iterator
 import orjson
 from mcap.records import Attachment, Channel, Message, Metadata, Schema, Statistics
 
+from mrd import logschemas
 from mrd.log.format import LogError
 from mrd.log.records import is_file, open_checked, records
 
@@ -82,11 +83,15 @@ class LogAttachment:
 def iter_messages(path: str | os.PathLike | IO[bytes], topics: Iterable[str] | None = None, *,
                   report: LogReadReport | None = None, order: str = "file",
                   reorder_window_ns: int = 1_000_000_000,
-                  on_record: Callable[[Any], None] | None = None) -> Iterator[LogMessage]:
+                  on_record: Callable[[Any], None] | None = None, expand: bool = True) -> Iterator[LogMessage]:
     """Yield the decoded messages of `path` (see `iter_log`) as `LogMessage` tuples, with sequence.
 
     on_record: called with every mcap `Attachment` and `Metadata` record met on the way, in file order
     (this writer puts attachments before the first message), so one pass reads both.
+    expand: a compact record (`mrd.logschemas.EXPANDERS`: a `log.record=compact` controller's
+    /controller/step_compact) comes out as the full records it stands for (/controller/sample and
+    /controller/step, with its log time and sequence), so a reader sees the same messages in both kinds
+    of log; the compact record itself only when its own topic is asked for. False: as stored.
     """
     if order not in ("file", "log_time"):
         raise LogError(f"iter_log order {order!r} must be 'file' or 'log_time'")
@@ -95,26 +100,42 @@ def iter_messages(path: str | os.PathLike | IO[bytes], topics: Iterable[str] | N
     f = open_checked(path)  # a missing or non-MCAP file fails here, not at the first next()
     if not is_file(path):
         f.close()
-    gen = _decoded(path, wanted, rep, on_record)
+    gen = _decoded(path, wanted, rep, on_record, expand)
     if order == "log_time":
         gen = _reordered(gen, reorder_window_ns)
     return gen
 
 
 def _decoded(path: str | os.PathLike | IO[bytes], wanted: set[str] | None, rep: LogReadReport,
-             side: Callable[[Any], None] | None = None) -> Iterator[LogMessage]:
+             side: Callable[[Any], None] | None = None, expand: bool = True) -> Iterator[LogMessage]:
     """Decode the messages of `path`; `side` receives every Attachment and Metadata record."""
     schemas: dict[int, str] = {}
-    channels: dict[int, tuple[str, str]] = {}
+    channels: dict[int, tuple[str, str, Any]] = {}
     loads = orjson.loads           # ~2 us per message against ~12 us for the standard library
+    expanders = logschemas.EXPANDERS if expand else {}
     for rec in records(path, rep):
         if isinstance(rec, Message):
             ch = channels.get(rec.channel_id)
             if ch is None:
                 continue  # a channel record lost with a damaged chunk
-            topic, schema_name = ch
+            topic, schema_name, exp = ch
             rep.messages_in_file += 1
             rep.topics[topic] = rep.topics.get(topic, 0) + 1
+            if exp is not None and (wanted is None or topic not in wanted):
+                fn, made = exp
+                if wanted is not None and not (made & wanted):
+                    continue
+                try:
+                    parts = fn(loads(rec.data))
+                except (ValueError, KeyError, IndexError, TypeError):   # not JSON, or not the compact shape
+                    rep.bad_json += 1
+                    continue
+                for t2, name2, d2 in parts:
+                    rep.topics[t2] = rep.topics.get(t2, 0) + 1
+                    if wanted is None or t2 in wanted:
+                        rep.messages += 1
+                        yield LogMessage(t2, rec.log_time, d2, rec.sequence, name2)
+                continue
             if wanted is not None and topic not in wanted:
                 continue
             try:
@@ -125,7 +146,8 @@ def _decoded(path: str | os.PathLike | IO[bytes], wanted: set[str] | None, rep: 
             rep.messages += 1
             yield LogMessage(topic, rec.log_time, data, rec.sequence, schema_name)
         elif isinstance(rec, Channel):
-            channels[rec.id] = (rec.topic, schemas.get(rec.schema_id, ""))
+            name = schemas.get(rec.schema_id, "")
+            channels[rec.id] = (rec.topic, name, expanders.get(name))
         elif isinstance(rec, Schema):
             schemas[rec.id] = rec.name
         elif isinstance(rec, Statistics):

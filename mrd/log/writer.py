@@ -113,6 +113,7 @@ class McapLog(LogFiles, WriterThread):
         retry_interval_s: float = 2.0,
         fileobj: IO[bytes] | None = None,
         backend: str = "mcap",
+        yield_gil: bool = True,
     ) -> None:
         """Open the file, write header, metadata and attachments, and start the writer thread.
 
@@ -140,6 +141,8 @@ class McapLog(LogFiles, WriterThread):
         backend: "mcap" (the `mcap` package's Python writer) or "foxglove" (foxglove-sdk's compiled
             writer, `mrd.fgwriter`; its MCAP sequence numbers are per channel, see there). Either runs
             on this log's writer thread, never on the caller's.
+        yield_gil: the writer thread sleeps briefly every few messages so that a loop thread waking in this
+            process finds the GIL free; False where no loop shares the process (mrd.log.loggerd).
         """
         if chunk_size < 1024:
             raise LogError(f"log chunk_size {chunk_size} is too small: use at least 1024 bytes")
@@ -161,6 +164,7 @@ class McapLog(LogFiles, WriterThread):
         self._flush_interval_s = float(flush_interval_s)
         self._drop_event_interval_s = float(drop_event_interval_s)
         self._poll_s = float(poll_interval_s)
+        self._yield_gil = bool(yield_gil)
         self._overwrite = overwrite
         self._folder = Path(folder)
         self._fileobj = fileobj is not None
@@ -254,6 +258,15 @@ class McapLog(LogFiles, WriterThread):
             raise LogError(f"write to {topic!r} after {self._paths[-1]} was closed")
         raise LogError(f"log topic {topic!r} is not registered: add it with "
                        "mrd.logschemas.register_topic(topic, schema_name, schema)")
+
+    def skip(self, n: int) -> None:
+        """Count `n` messages lost before they reached this log (the shared-memory ring of
+        `mrd.log.shmlog` was full): dropped, and they take n sequence numbers, so that a gap in the
+        sequences is still exactly a drop. Real-time safe."""
+        seq = self._seq
+        for _ in range(n):
+            next(seq)
+        self._dropped += n
 
     def _wait_for_room(self) -> bool:
         while len(self._q) >= self._max:

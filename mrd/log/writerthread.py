@@ -43,7 +43,7 @@ class WriterThread:
                     self._message(topic, payload, t_ns, seq)
                 elif self._handle_control(*payload):
                     return
-                if i % _SLICE == _SLICE - 1 and len(q) < self._max // 2:
+                if i % _SLICE == _SLICE - 1 and self._yield_gil and len(q) < self._max // 2:
                     # Really sleep (not sleep(0)) between short slices of work: a loop thread waking
                     # from its own sleep then finds the GIL free instead of waiting for the 5 ms switch
                     # interval. Skipped when the queue is half full, to catch up rather than drop.

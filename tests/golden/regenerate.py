@@ -41,10 +41,13 @@ _channels = itertools.count()
 
 def lockstep_run(folder: str | Path, duration_s: float = GOLDEN_DURATION_S, scenario: str = "bump",
                  controller_overrides: list[str] = (), plant_log: bool = True,
-                 metadata: dict | None = None, plant_overrides: list[str] = ()) -> tuple[Path, Path | None, list[float]]:
+                 metadata: dict | None = None, plant_overrides: list[str] = (),
+                 controller_sink=None) -> tuple[Path, Path | None, list[float]]:
     """Run plant emulator + controller daemon in lockstep over a private `virtual` bus.
 
     Returns (controller.mcap, plant.mcap or None, the command applied over each period).
+    controller_sink(folder, config, attach_files, metadata): the controller's log instead of an McapLog
+    (e.g. an mrd.log.shmlog.ShmLog).
     """
     import can
 
@@ -63,8 +66,12 @@ def lockstep_run(folder: str | Path, duration_s: float = GOLDEN_DURATION_S, scen
     bc = can.Bus(interface="virtual", channel=channel)
     bp = can.Bus(interface="virtual", channel=channel)
     codec = Codec()
-    clog = McapLog(folder, "controller", config=ccfg.as_dict(), attach_files=[codec.dbc_path],
-                   on_full="block", metadata={"process": "mrd-controller", **(metadata or {})})
+    cmeta = {"process": "mrd-controller", **(metadata or {})}
+    if controller_sink is not None:
+        clog = controller_sink(folder, ccfg.as_dict(), [codec.dbc_path], cmeta)
+    else:
+        clog = McapLog(folder, "controller", config=ccfg.as_dict(), attach_files=[codec.dbc_path],
+                       on_full="block", metadata=cmeta)
     plog = None
     if plant_log:
         plog = McapLog(folder, "plant", config=pcfg.as_dict(), attach_files=[codec.dbc_path], scenario=scenario,

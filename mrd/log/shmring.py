@@ -1,0 +1,198 @@
+"""A single-producer, single-consumer byte ring in shared memory (the log's hand-off to its logger process).
+
+Layout: one anonymous shared mapping (`os.memfd_create`, handed to the logger process as an inherited
+file descriptor, so nothing is left in /dev/shm whatever kills the processes): a 4 KiB header, then
+`capacity` bytes of records. Header words are aligned 64-bit integers read and written through ctypes,
+so each is one machine load or store (never torn):
+
+    HEAD      bytes ever written (producer only)     TAIL      bytes ever consumed (consumer only)
+    WRITTEN   messages the logger wrote to its file  CONSUMED  records the logger took from the ring
+    FAILURES, RESUMED  the logger's write failures and resumptions (its McapLog's counters)
+    two seqlocked text fields (the logger's current error and file path)
+
+A record is a 24-byte head `<IHBBQQ` (payload length, topic id, kind, flags, log time ns, sequence) and
+its payload, padded to 8 bytes; a record never wraps: where one does not fit before the end, the producer
+writes a WRAP head (or leaves fewer than 24 bytes, which the consumer skips) and starts at offset 0.
+The producer publishes a record by storing HEAD after its bytes; the consumer frees space by storing
+TAIL. That order is enough on x86-64 (stores are not reordered with other stores, loads not with other
+loads); a weakly ordered CPU (ARM) would need barriers that Python cannot express, so the ring is for
+x86-64 (checked at construction).
+
+Real-time contract of `Producer.put`: no system call, no lock, no allocation beyond the record's
+bytes; it returns False at once when the ring has no room (the caller counts the drop).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import mmap
+import os
+import platform
+import struct
+
+__all__ = ["Ring", "Producer", "Consumer", "HEADER_SIZE", "KIND_JSON", "KIND_FRAME", "KIND_TOPIC"]
+
+HEADER_SIZE = 4096
+REC = struct.Struct("<IHBBQQ")            # payload length, topic id, kind, flags, log time ns, sequence
+REC_SIZE = REC.size                        # 24
+KIND_JSON, KIND_FRAME, KIND_TOPIC, KIND_WRAP = 0, 1, 2, 255
+FLAG_LOSSY = 1
+
+# header word offsets (bytes)
+HEAD, TAIL, WRITTEN, FAILURES, RESUMED, CONSUMED = (8 * i for i in range(6))
+_TEXT_ERROR, _TEXT_PATH = 1024, 2048      # seqlocked text fields: version u64, length u32, bytes
+_TEXT_MAX = 1000
+
+
+class Ring:
+    """The shared mapping: create one (`Ring.create`) in the producer, attach (`Ring.attach(fd)`) in the
+    consumer. `fd` is the memfd to hand to the other process (pass_fds)."""
+
+    def __init__(self, fd: int, size: int) -> None:
+        self.fd = fd
+        self.size = size
+        self.capacity = size - HEADER_SIZE
+        self.mm = mmap.mmap(fd, size)
+        self._words = {off: ctypes.c_uint64.from_buffer(self.mm, off) for off in
+                       (HEAD, TAIL, WRITTEN, FAILURES, RESUMED, CONSUMED)}
+        self.view = memoryview(self.mm)
+
+    @classmethod
+    def create(cls, capacity: int) -> "Ring":
+        if platform.machine().lower() not in ("x86_64", "amd64"):
+            raise OSError(f"the shared-memory log ring needs x86-64 store ordering (this is {platform.machine()}); "
+                          "use log.backend=mcap or foxglove")
+        capacity = max(1 << 16, (int(capacity) + 7) // 8 * 8)
+        fd = os.memfd_create("mrd-log-ring", os.MFD_CLOEXEC)
+        try:
+            os.ftruncate(fd, HEADER_SIZE + capacity)
+            return cls(fd, HEADER_SIZE + capacity)
+        except BaseException:
+            os.close(fd)
+            raise
+
+    @classmethod
+    def attach(cls, fd: int) -> "Ring":
+        return cls(fd, os.fstat(fd).st_size)
+
+    def word(self, off: int) -> ctypes.c_uint64:
+        return self._words[off]
+
+    def get(self, off: int) -> int:
+        return self._words[off].value
+
+    def set(self, off: int, v: int) -> None:
+        self._words[off].value = v
+
+    def set_text(self, which: int, text: str | None) -> None:
+        """Consumer: publish a short text (seqlock: odd version while writing)."""
+        b = (text or "").encode()[:_TEXT_MAX]
+        ver = ctypes.c_uint64.from_buffer(self.mm, which)
+        ver.value += 1
+        struct.pack_into("<I", self.mm, which + 8, len(b))
+        self.mm[which + 12:which + 12 + len(b)] = b
+        ver.value += 1
+        del ver
+
+    def get_text(self, which: int) -> str | None:
+        """Producer: the last published text, or None when empty (retries while the consumer writes)."""
+        for _ in range(100):
+            v0 = struct.unpack_from("<Q", self.mm, which)[0]
+            (n,) = struct.unpack_from("<I", self.mm, which + 8)
+            b = bytes(self.mm[which + 12:which + 12 + min(n, _TEXT_MAX)])
+            if v0 % 2 == 0 and struct.unpack_from("<Q", self.mm, which)[0] == v0:
+                return b.decode(errors="replace") or None
+        return None
+
+    def close(self) -> None:
+        self._words.clear()
+        self.view.release()
+        try:
+            self.mm.close()
+        except BufferError:   # a ctypes view still alive somewhere: the mapping goes with the process
+            pass
+        try:
+            os.close(self.fd)
+        except OSError:
+            pass
+
+
+TEXT_ERROR, TEXT_PATH = _TEXT_ERROR, _TEXT_PATH
+
+
+class Producer:
+    """The writing end. One thread at a time (the caller serialises; `mrd.log.shmlog.ShmLog` does)."""
+
+    def __init__(self, ring: Ring) -> None:
+        self.ring = ring
+        self._cap = ring.capacity
+        self._head = ring.word(HEAD)
+        self._tail = ring.word(TAIL)
+        self._view = ring.view
+        self._pos = ring.get(HEAD)
+
+    def used(self) -> int:
+        return self._pos - self._tail.value
+
+    def put(self, topic_id: int, kind: int, flags: int, t_ns: int, seq: int, payload: bytes,
+            limit: int | None = None) -> bool:
+        """Append one record; False (nothing written) when it does not fit, or when more than `limit`
+        bytes would be in use (low-priority records keep room for the others)."""
+        n = len(payload)
+        need = REC_SIZE + (n + 7) // 8 * 8
+        cap = self._cap
+        pos = self._pos
+        off = pos % cap
+        waste = cap - off if cap - off < need else 0
+        used = pos - self._tail.value
+        if used + waste + need > (cap if limit is None else min(cap, limit)):
+            return False
+        base = HEADER_SIZE
+        if waste:
+            if waste >= REC_SIZE:
+                REC.pack_into(self._view, base + off, 0, 0, KIND_WRAP, 0, 0, 0)
+            pos += waste
+            off = 0
+        REC.pack_into(self._view, base + off, n, topic_id, kind, flags, t_ns, seq)
+        self._view[base + off + REC_SIZE:base + off + REC_SIZE + n] = payload
+        pos += need
+        self._pos = pos
+        self._head.value = pos          # publish (after the bytes: x86-64 keeps store order)
+        return True
+
+
+class Consumer:
+    """The reading end (the logger process)."""
+
+    def __init__(self, ring: Ring) -> None:
+        self.ring = ring
+        self._cap = ring.capacity
+        self._head = ring.word(HEAD)
+        self._tail = ring.word(TAIL)
+        self._view = ring.view
+
+    def pending(self) -> int:
+        return self._head.value - self._tail.value
+
+    def take(self, max_bytes: int = 1 << 20) -> list[tuple[int, int, int, int, int, bytes]]:
+        """The records published so far (up to about `max_bytes`), as (topic id, kind, flags, log time,
+        sequence, payload) with the payload copied out; frees their space."""
+        out = []
+        pos = self._tail.value
+        head = self._head.value
+        cap, base, view, unpack = self._cap, HEADER_SIZE, self._view, REC.unpack_from
+        start = pos
+        while pos < head and pos - start < max_bytes:
+            off = pos % cap
+            if cap - off < REC_SIZE:
+                pos += cap - off
+                continue
+            n, tid, kind, flags, t_ns, seq = unpack(view, base + off)
+            if kind == KIND_WRAP:
+                pos += cap - off
+                continue
+            s = base + off + REC_SIZE
+            out.append((tid, kind, flags, t_ns, seq, bytes(view[s:s + n])))
+            pos += REC_SIZE + (n + 7) // 8 * 8
+        self._tail.value = pos
+        return out
