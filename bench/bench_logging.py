@@ -1,20 +1,25 @@
 """Logging that cannot disturb the loop (issue 13): A/B of the log writers in the real daemons, one run.
 
-    .venv/bin/python bench/bench_logging.py [--seconds 30] [--lock-seconds 5]
+    .venv/bin/python bench/bench_logging.py [--seconds 30] [--floor-seconds 15] [--lock-seconds 5]
+                                            [--variants mcap,shm,...]
 
 Through `mrd-rig` (controller and plant as processes over udp_multicast in a private namespace, or
 vcan0), realtime, iso-c, adaptive controller, in this order in one run:
-  echo floor   mrd-echo answering every sample (SPEC section 9), plant logging off
-  logging off  both daemons, log.enabled=false
-  mcap         today's writer: the `mcap` package's Python writer on the log's writer thread
-  foxglove     foxglove-sdk's compiled MCAP writer on the same writer thread (log.backend=foxglove)
-  lighter      mcap writer, per step only the compact records (log.frames=false: no frame records,
-               2 messages a step in the controller instead of 5; replay and the report still work)
+  echo floor     mrd-echo answering every sample (SPEC section 9), plant logging off (--floor-seconds)
+  logging off    both daemons, log.enabled=false
+  mcap           today's writer: the `mcap` package's Python writer on a thread of each daemon
+  foxglove       foxglove-sdk's compiled MCAP writer on that thread (log.backend=foxglove)
+  shm            shared-memory ring drained by a logger process per daemon (log.backend=shm; Python writer
+                 in the logger process)
+  shm-foxglove   the same, foxglove's writer in the logger process (log.backend=shm-foxglove)
+  compact        mcap writer thread, the controller's compact per-step record (log.record=compact: raw
+                 frames plus one /controller/step_compact a step instead of sample + step)
+  shm+compact, shm-foxglove+compact   the combinations
 For each: the plant's round trip p50/p99/p99.9/max and late share, and the ratios the issue sets as
 targets: p99 / echo p99 <= 1.3, late share / max(echo late share, 0.1 %) <= 2, p99 / logging-off
 p99 <= 1.15; then lockstep throughput (bump) with each writer against logging off (target >= 0.8).
 The controller's loop phases (p50/p99/max us) are printed for each run. Asserts nothing; the machine is
-shared, so the load average is printed at the start and the end.
+shared, so the load average is printed at the start, after the realtime runs and at the end.
 """
 from __future__ import annotations
 
@@ -30,11 +35,23 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_rig import fmt, phases_line, plant_summary, rig  # noqa: E402
 
 OFF = ["--set-controller", "log.enabled=false", "--set-plant", "log.enabled=false"]
+
+
+def _both(key: str, value: str) -> list[str]:
+    return ["--set-controller", f"{key}={value}", "--set-plant", f"{key}={value}"]
+
+
+COMPACT = ["--set-controller", "log.record=compact"]
+# the defaults are spelled out, so that a run measures what its label says whatever the defaults become
 VARIANTS = {
     "logging off": OFF,
-    "mcap": [],
-    "foxglove": ["--set-controller", "log.backend=foxglove", "--set-plant", "log.backend=foxglove"],
-    "lighter": ["--set-controller", "log.frames=false", "--set-plant", "log.frames=false"],
+    "mcap": _both("log.backend", "mcap") + ["--set-controller", "log.record=full"],
+    "foxglove": _both("log.backend", "foxglove") + ["--set-controller", "log.record=full"],
+    "shm": _both("log.backend", "shm") + ["--set-controller", "log.record=full"],
+    "shm-foxglove": _both("log.backend", "shm-foxglove") + ["--set-controller", "log.record=full"],
+    "compact": _both("log.backend", "mcap") + COMPACT,
+    "shm+compact": _both("log.backend", "shm") + COMPACT,
+    "shm-foxglove+compact": _both("log.backend", "shm-foxglove") + COMPACT,
 }
 
 
@@ -44,57 +61,103 @@ def load() -> str:
     return " ".join(f"{v:.2f}" for v in os.getloadavg())
 
 
+def logger_cpu_s(mcap: Path) -> float | None:
+    """CPU seconds of the logger process of a log.backend=shm log (its mrd.loggerd metadata), else None."""
+    from mrd.log.reader import read_metadata
+
+    try:
+        return float(read_metadata(mcap).get("mrd.loggerd", {})["cpu_s"])
+    except (KeyError, ValueError, OSError, Exception):  # noqa: BLE001 - absent for the thread backends
+        return None
+
+
+def verdict(x: float, limit: float, le: bool = True) -> str:
+    ok = x <= limit if le else x >= limit
+    return f"{x:5.2f} {'met' if ok else 'MISSED':<6}"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seconds", type=float, default=30.0, help="realtime seconds per variant")
+    ap.add_argument("--floor-seconds", type=float, default=15.0, help="realtime seconds of the echo floor")
     ap.add_argument("--lock-seconds", type=float, default=5.0, help="lockstep seconds simulated per variant")
+    ap.add_argument("--variants", default=",".join(v for v in VARIANTS if v != "logging off"),
+                    help="comma-separated subset of: " + ", ".join(v for v in VARIANTS if v != "logging off"))
+    ap.add_argument("--no-replay", action="store_true", help="skip replaying each variant's controller log")
     args = ap.parse_args()
+    chosen = [v.strip() for v in args.variants.split(",") if v.strip()]
+    bad = [v for v in chosen if v not in VARIANTS]
+    if bad:
+        ap.error(f"unknown variant(s) {', '.join(bad)}: choose from {', '.join(VARIANTS)}")
+    variants = {k: VARIANTS[k] for k in ["logging off", *chosen]}
     print_header("bench_logging: logging backends A/B in the real daemons")
     logs = Path(tempfile.mkdtemp(prefix="mrd-benchlog-"))
     t0 = time.time()
     print(f"load average at start: {load()} (2 shared cores; other jobs move these figures)")
-    print(f"realtime, iso-c, {args.seconds:g} s each; plant round trip (us) p50 / p99 / p99.9 / max   late   missing")
-    res = {}
-    out = rig(logs, "echo", "--scenario", "iso-c", "--duration", str(args.seconds), "--controllers", "echo",
-              "--set-plant", "log.enabled=false", "--no-report")
+    print(f"realtime, iso-c, {args.seconds:g} s each (echo floor {args.floor_seconds:g} s); plant round trip (us) "
+          "p50 / p99 / p99.9 / max   late   missing")
+    res, cpu = {}, {}
+    rig(logs, "echo", "--scenario", "iso-c", "--duration", str(args.floor_seconds), "--controllers", "echo",
+        "--set-plant", "log.enabled=false", "--no-report")
     echo = plant_summary(logs, "echo", "echo")
     if echo:
         res["echo"] = echo
-        print(f"  {'echo floor':<12} {fmt(echo['round_trip_us'])}   {100 * echo['late_share']:5.2f} %")
-    for label, extra in VARIANTS.items():
-        rid = label.replace(" ", "-")
+        print(f"  {'echo floor':<21} {fmt(echo['round_trip_us'])}   {100 * echo['late_share']:5.2f} %")
+    for label, extra in variants.items():
+        rid = label.replace(" ", "-").replace("+", "-")
         out = rig(logs, rid, "--scenario", "iso-c", "--duration", str(args.seconds), "--controllers", "adaptive",
                   "--no-report", *extra)
         ps = plant_summary(logs, rid, "adaptive")
         if not out or not ps:
-            print(f"  {label:<12} (run failed)")
+            print(f"  {label:<21} (run failed)")
             continue
         res[label] = ps
         cf = logs / rid / "adaptive" / "controller-summary.json"
         csum = json.loads(cf.read_text()) if cf.exists() else {}
-        stale = (csum.get("counters") or {}).get("stale_samples")
-        print(f"  {label:<12} {fmt(ps['round_trip_us'])}   {100 * ps['late_share']:5.2f} %   "
-              f"{ps['missing_commands']:5d} (stale {stale}, log drops {(csum.get('counters') or {}).get('log_dropped')})")
-        print(f"  {'':<12} controller phases p50/p99/max us: {phases_line(csum)}")
-        print(f"  {'':<12} plant phases p50/p99/max us:      {phases_line(ps)}")
+        counters = csum.get("counters") or {}
+        wall = out["adaptive"].get("wall_s") or args.seconds
+        share = out["adaptive"].get("controller_cpu_share")
+        lc = [logger_cpu_s(logs / rid / "adaptive" / f"{n}.mcap") for n in ("controller", "plant")]
+        cpu[label] = (share, [None if c is None else c / wall for c in lc])
+        print(f"  {label:<21} {fmt(ps['round_trip_us'])}   {100 * ps['late_share']:5.2f} %   "
+              f"{ps['missing_commands']:5d} (stale {counters.get('stale_samples')}, log drops {counters.get('log_dropped')})")
+        extra_cpu = "".join(f", {n} logger process {100 * c:4.1f} %" for n, c in zip(("controller", "plant"), cpu[label][1])
+                            if c is not None)
+        print(f"  {'':<21} CPU of one core: controller {100 * share if share is not None else float('nan'):4.1f} %{extra_cpu}")
+        print(f"  {'':<21} controller phases p50/p99/max us: {phases_line(csum)}")
+        print(f"  {'':<21} plant phases p50/p99/max us:      {phases_line(ps)}")
+    print(f"load average after the realtime runs: {load()}")
     if "echo" in res:
         e = res["echo"]
         e99, elate = e["round_trip_us"]["p99_us"], max(e["late_share"], 0.001)
         off99 = res.get("logging off", {}).get("round_trip_us", {}).get("p99_us")
-        print("targets: p99/echo <= 1.3, late/max(echo late, 0.1 %) <= 2, p99/off <= 1.15")
-        for label in ("logging off", *[v for v in VARIANTS if v != "logging off"]):
+        print(f"targets (echo p99 {e99:.0f} us, late floor {100 * elate:.2f} %, logging-off p99 {off99} us):")
+        print(f"  {'':<21} p99/echo <= 1.3   late/floor <= 2   p99/off <= 1.15")
+        for label in variants:
             if label not in res:
                 continue
             r = res[label]
             p99 = r["round_trip_us"]["p99_us"]
-            line = (f"  {label:<12} p99/echo {p99 / e99:5.2f}   late/floor {r['late_share'] / elate:5.2f}")
+            line = f"  {label:<21} {verdict(p99 / e99, 1.3)}       {verdict(r['late_share'] / elate, 2.0)}       "
             if off99 and label != "logging off":
-                line += f"   p99/off {p99 / off99:5.2f}"
+                line += verdict(p99 / off99, 1.15)
             print(line)
+    if not args.no_replay:
+        from tools.replay import replay
+        print("replay of each controller log (bit for bit)")
+        for label in variants:
+            f = logs / label.replace(" ", "-").replace("+", "-") / "adaptive" / "controller.mcap"
+            if f.exists():
+                try:
+                    r = replay(f)
+                    print(f"  {label:<21} {r.steps} steps, {'match' if r.matched else 'MISMATCH'}"
+                          f"{' (truncated)' if r.truncated else ''}{'; gap: ' + r.gap if r.gap else ''}")
+                except Exception as ex:  # noqa: BLE001 - a bench reports, it does not stop
+                    print(f"  {label:<21} replay failed: {ex}")
     print(f"lockstep throughput, bump, {args.lock_seconds:g} s simulated (steps/s)")
     lock = {}
-    for label, extra in VARIANTS.items():
-        rid = "lock-" + label.replace(" ", "-")
+    for label, extra in variants.items():
+        rid = "lock-" + label.replace(" ", "-").replace("+", "-")
         rig(logs, rid, "--scenario", "bump", "--duration", str(args.lock_seconds), "--controllers", "adaptive",
             "--mode", "lockstep", "--no-report", *extra)
         ps = plant_summary(logs, rid, "adaptive")
@@ -102,8 +165,8 @@ def main() -> None:
             lock[label] = ps["steps_per_s"]
     off = lock.get("logging off")
     for label, v in lock.items():
-        ratio = f"   {v / off:4.2f}x of logging off (target >= 0.8)" if off and label != "logging off" else ""
-        print(f"  {label:<12} {v:7.0f} ({v / 1000:.1f}x real time){ratio}")
+        ratio = f"   on/off {verdict(v / off, 0.8, le=False)} (target >= 0.8)" if off and label != "logging off" else ""
+        print(f"  {label:<21} {v:7.0f} ({v / 1000:.1f}x real time){ratio}")
     print(f"load average at end: {load()}; logs in {logs}; {time.time() - t0:.0f} s")
 
 

@@ -12,8 +12,10 @@ SIGKILL) it drains the ring, closes the file properly and exits.
 from __future__ import annotations
 
 import os
+import resource
 import signal
 import sys
+import time
 from multiprocessing.connection import Connection
 
 import orjson
@@ -90,6 +92,7 @@ def main(argv: list[str]) -> int:
         ring.set_text(TEXT_PATH, st.path)
 
     last = (None, None)
+    t_start = time.monotonic()
     while True:
         item = None
         if conn.poll(POLL_S):
@@ -103,6 +106,10 @@ def main(argv: list[str]) -> int:
             if kind in ("close", "eof"):
                 if kind == "close" and payload > expected:
                     skip(payload - expected)
+                ru = resource.getrusage(resource.RUSAGE_SELF)
+                log.add_metadata("mrd.loggerd", {"cpu_s": f"{ru.ru_utime + ru.ru_stime:.3f}", "records": consumed,
+                                                 "wall_s": f"{time.monotonic() - t_start:.3f}", "nice": init["nice"],
+                                                 "ended_by": "close" if kind == "close" else "producer gone"})
                 st = log.close()
                 if kind == "close":
                     conn.send(("closed", {"path": st.path, "files": st.files, "written": st.written,

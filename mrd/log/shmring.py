@@ -66,10 +66,20 @@ class Ring:
         fd = os.memfd_create("mrd-log-ring", os.MFD_CLOEXEC)
         try:
             os.ftruncate(fd, HEADER_SIZE + capacity)
-            return cls(fd, HEADER_SIZE + capacity)
+            ring = cls(fd, HEADER_SIZE + capacity)
+            ring.prefault()
+            return ring
         except BaseException:
             os.close(fd)
             raise
+
+    def prefault(self) -> None:
+        """Touch every page now (a few ms for 8 MiB), so that no write on the loop takes a page fault: a
+        first touch of a shared page costs several us here (a VM), once per 4 KiB, i.e. every few steps."""
+        page = mmap.PAGESIZE
+        zero = bytes(page)
+        for off in range(0, self.size, page):
+            self.mm[off:off + page] = zero
 
     @classmethod
     def attach(cls, fd: int) -> "Ring":
