@@ -1,7 +1,7 @@
 """Logging that cannot disturb the loop (issue 13): A/B of the log writers in the real daemons, one run.
 
     .venv/bin/python bench/bench_logging.py [--seconds 30] [--floor-seconds 15] [--lock-seconds 5]
-                                            [--variants mcap,shm,...]
+                                            [--rounds 2] [--variants mcap,shm,...]
 
 Through `mrd-rig` (controller and plant as processes over udp_multicast in a private namespace, or
 vcan0), realtime, iso-c, adaptive controller, in this order in one run:
@@ -76,11 +76,44 @@ def verdict(x: float, limit: float, le: bool = True) -> str:
     return f"{x:5.2f} {'met' if ok else 'MISSED':<6}"
 
 
+def run_realtime(logs: Path, rid: str, label: str, seconds: float, extra: list[str]) -> dict | None:
+    """One realtime rig run; prints its line and returns the plant summary (+ "cpu"), None when it failed."""
+    if label == "echo floor":
+        rig(logs, rid, "--scenario", "iso-c", "--duration", str(seconds), "--controllers", "echo",
+            "--set-plant", "log.enabled=false", "--no-report")
+        ps = plant_summary(logs, rid, "echo")
+        if ps:
+            print(f"  {label:<21} {fmt(ps['round_trip_us'])}   {100 * ps['late_share']:5.2f} %")
+        return ps or None
+    out = rig(logs, rid, "--scenario", "iso-c", "--duration", str(seconds), "--controllers", "adaptive",
+              "--no-report", *extra)
+    ps = plant_summary(logs, rid, "adaptive")
+    if not out or not ps:
+        print(f"  {label:<21} (run failed)")
+        return None
+    cf = logs / rid / "adaptive" / "controller-summary.json"
+    csum = json.loads(cf.read_text()) if cf.exists() else {}
+    counters = csum.get("counters") or {}
+    wall = out["adaptive"].get("wall_s") or seconds
+    share = out["adaptive"].get("controller_cpu_share")
+    lc = [logger_cpu_s(logs / rid / "adaptive" / f"{n}.mcap") for n in ("controller", "plant")]
+    print(f"  {label:<21} {fmt(ps['round_trip_us'])}   {100 * ps['late_share']:5.2f} %   "
+          f"{ps['missing_commands']:5d} (stale {counters.get('stale_samples')}, log drops {counters.get('log_dropped')})")
+    extra_cpu = "".join(f", {n} logger process {100 * c / wall:4.1f} %" for n, c in zip(("controller", "plant"), lc)
+                        if c is not None)
+    print(f"  {'':<21} CPU of one core: controller {100 * share if share is not None else float('nan'):4.1f} %{extra_cpu}")
+    print(f"  {'':<21} controller phases p50/p99/max us: {phases_line(csum)}")
+    return ps
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seconds", type=float, default=30.0, help="realtime seconds per variant")
     ap.add_argument("--floor-seconds", type=float, default=15.0, help="realtime seconds of the echo floor")
     ap.add_argument("--lock-seconds", type=float, default=5.0, help="lockstep seconds simulated per variant")
+    ap.add_argument("--rounds", type=int, default=1, help="rounds of every run, the order rotated each round (the "
+                    "ratios are taken within a round, against that round's echo floor and logging off; the "
+                    "summary gives their median)")
     ap.add_argument("--variants", default=",".join(v for v in VARIANTS if v != "logging off"),
                     help="comma-separated subset of: " + ", ".join(v for v in VARIANTS if v != "logging off"))
     ap.add_argument("--no-replay", action="store_true", help="skip replaying each variant's controller log")
@@ -89,6 +122,8 @@ def main() -> None:
     bad = [v for v in chosen if v not in VARIANTS]
     if bad:
         ap.error(f"unknown variant(s) {', '.join(bad)}: choose from {', '.join(VARIANTS)}")
+    if args.rounds < 1:
+        ap.error("--rounds must be at least 1")
     variants = {k: VARIANTS[k] for k in ["logging off", *chosen]}
     print_header("bench_logging: logging backends A/B in the real daemons")
     logs = Path(tempfile.mkdtemp(prefix="mrd-benchlog-"))
@@ -96,57 +131,56 @@ def main() -> None:
     print(f"load average at start: {load()} (2 shared cores; other jobs move these figures)")
     print(f"realtime, iso-c, {args.seconds:g} s each (echo floor {args.floor_seconds:g} s); plant round trip (us) "
           "p50 / p99 / p99.9 / max   late   missing")
-    res, cpu = {}, {}
-    rig(logs, "echo", "--scenario", "iso-c", "--duration", str(args.floor_seconds), "--controllers", "echo",
-        "--set-plant", "log.enabled=false", "--no-report")
-    echo = plant_summary(logs, "echo", "echo")
-    if echo:
-        res["echo"] = echo
-        print(f"  {'echo floor':<21} {fmt(echo['round_trip_us'])}   {100 * echo['late_share']:5.2f} %")
-    for label, extra in variants.items():
-        rid = label.replace(" ", "-").replace("+", "-")
-        out = rig(logs, rid, "--scenario", "iso-c", "--duration", str(args.seconds), "--controllers", "adaptive",
-                  "--no-report", *extra)
-        ps = plant_summary(logs, rid, "adaptive")
-        if not out or not ps:
-            print(f"  {label:<21} (run failed)")
+    order = ["echo floor", *variants]
+    ratios: dict[str, list[tuple]] = {k: [] for k in variants}
+    last_rid: dict[str, str] = {}
+    for rnd in range(args.rounds):
+        res: dict[str, dict] = {}
+        turn = order[rnd % len(order):] + order[:rnd % len(order)]
+        print(f"round {rnd + 1} of {args.rounds} (load average {load()}): {', '.join(turn)}")
+        for label in turn:
+            rid = f"r{rnd}-" + label.replace(" ", "-").replace("+", "-")
+            secs = args.floor_seconds if label == "echo floor" else args.seconds
+            ps = run_realtime(logs, rid, label, secs, variants.get(label, []))
+            if ps:
+                res[label] = ps
+                last_rid[label] = rid
+        if "echo floor" not in res:
             continue
-        res[label] = ps
-        cf = logs / rid / "adaptive" / "controller-summary.json"
-        csum = json.loads(cf.read_text()) if cf.exists() else {}
-        counters = csum.get("counters") or {}
-        wall = out["adaptive"].get("wall_s") or args.seconds
-        share = out["adaptive"].get("controller_cpu_share")
-        lc = [logger_cpu_s(logs / rid / "adaptive" / f"{n}.mcap") for n in ("controller", "plant")]
-        cpu[label] = (share, [None if c is None else c / wall for c in lc])
-        print(f"  {label:<21} {fmt(ps['round_trip_us'])}   {100 * ps['late_share']:5.2f} %   "
-              f"{ps['missing_commands']:5d} (stale {counters.get('stale_samples')}, log drops {counters.get('log_dropped')})")
-        extra_cpu = "".join(f", {n} logger process {100 * c:4.1f} %" for n, c in zip(("controller", "plant"), cpu[label][1])
-                            if c is not None)
-        print(f"  {'':<21} CPU of one core: controller {100 * share if share is not None else float('nan'):4.1f} %{extra_cpu}")
-        print(f"  {'':<21} controller phases p50/p99/max us: {phases_line(csum)}")
-        print(f"  {'':<21} plant phases p50/p99/max us:      {phases_line(ps)}")
-    print(f"load average after the realtime runs: {load()}")
-    if "echo" in res:
-        e = res["echo"]
+        e = res["echo floor"]
         e99, elate = e["round_trip_us"]["p99_us"], max(e["late_share"], 0.001)
         off99 = res.get("logging off", {}).get("round_trip_us", {}).get("p99_us")
-        print(f"targets (echo p99 {e99:.0f} us, late floor {100 * elate:.2f} %, logging-off p99 {off99} us):")
-        print(f"  {'':<21} p99/echo <= 1.3   late/floor <= 2   p99/off <= 1.15")
         for label in variants:
-            if label not in res:
-                continue
-            r = res[label]
-            p99 = r["round_trip_us"]["p99_us"]
-            line = f"  {label:<21} {verdict(p99 / e99, 1.3)}       {verdict(r['late_share'] / elate, 2.0)}       "
-            if off99 and label != "logging off":
-                line += verdict(p99 / off99, 1.15)
-            print(line)
+            if label in res:
+                r = res[label]
+                p99 = r["round_trip_us"]["p99_us"]
+                ratios[label].append((p99 / e99, r["late_share"] / elate,
+                                      p99 / off99 if off99 and label != "logging off" else None,
+                                      p99, r["late_share"]))
+    print(f"load average after the realtime runs: {load()}")
+
+    def med(xs: list) -> float | None:
+        xs = sorted(x for x in xs if x is not None)
+        if not xs:
+            return None
+        n = len(xs)
+        return xs[n // 2] if n % 2 else 0.5 * (xs[n // 2 - 1] + xs[n // 2])
+
+    print(f"targets, median over {args.rounds} round(s) of the ratios within each round:")
+    print(f"  {'':<21} p99/echo <= 1.3   late/floor <= 2   p99/off <= 1.15   (p99 us, late %)")
+    for label, rs in ratios.items():
+        if not rs:
+            continue
+        a, b, c = (med([r[k] for r in rs]) for k in range(3))
+        line = f"  {label:<21} {verdict(a, 1.3)}       {verdict(b, 2.0)}       "
+        line += verdict(c, 1.15) if c is not None else " " * 12
+        line += f"   ({' / '.join(f'{r[3]:.0f}' for r in rs)}; {' / '.join(f'{100 * r[4]:.2f}' for r in rs)})"
+        print(line)
     if not args.no_replay:
         from tools.replay import replay
-        print("replay of each controller log (bit for bit)")
+        print("replay of each variant's last controller log (bit for bit)")
         for label in variants:
-            f = logs / label.replace(" ", "-").replace("+", "-") / "adaptive" / "controller.mcap"
+            f = logs / last_rid.get(label, "-") / "adaptive" / "controller.mcap"
             if f.exists():
                 try:
                     r = replay(f)
@@ -154,19 +188,28 @@ def main() -> None:
                           f"{' (truncated)' if r.truncated else ''}{'; gap: ' + r.gap if r.gap else ''}")
                 except Exception as ex:  # noqa: BLE001 - a bench reports, it does not stop
                     print(f"  {label:<21} replay failed: {ex}")
-    print(f"lockstep throughput, bump, {args.lock_seconds:g} s simulated (steps/s)")
-    lock = {}
-    for label, extra in variants.items():
-        rid = "lock-" + label.replace(" ", "-").replace("+", "-")
-        rig(logs, rid, "--scenario", "bump", "--duration", str(args.lock_seconds), "--controllers", "adaptive",
-            "--mode", "lockstep", "--no-report", *extra)
-        ps = plant_summary(logs, rid, "adaptive")
-        if ps:
-            lock[label] = ps["steps_per_s"]
-    off = lock.get("logging off")
-    for label, v in lock.items():
-        ratio = f"   on/off {verdict(v / off, 0.8, le=False)} (target >= 0.8)" if off and label != "logging off" else ""
-        print(f"  {label:<21} {v:7.0f} ({v / 1000:.1f}x real time){ratio}")
+    print(f"lockstep throughput, bump, {args.lock_seconds:g} s simulated (steps/s; the ratio within each round)")
+    lock: dict[str, list[float]] = {k: [] for k in variants}
+    for rnd in range(args.rounds):
+        names = list(variants)
+        names = names[rnd % len(names):] + names[:rnd % len(names)]
+        got = {}
+        for label in names:
+            rid = f"lock{rnd}-" + label.replace(" ", "-").replace("+", "-")
+            rig(logs, rid, "--scenario", "bump", "--duration", str(args.lock_seconds), "--controllers", "adaptive",
+                "--mode", "lockstep", "--no-report", *variants[label])
+            ps = plant_summary(logs, rid, "adaptive")
+            if ps:
+                got[label] = ps["steps_per_s"]
+        for label, v in got.items():
+            lock[label].append((v, v / got["logging off"] if "logging off" in got else None))
+    for label, vs in lock.items():
+        if not vs:
+            continue
+        steps = " / ".join(f"{v:.0f}" for v, _ in vs)
+        r = med([x for _, x in vs])
+        ratio = f"   on/off {verdict(r, 0.8, le=False)} (target >= 0.8)" if r is not None and label != "logging off" else ""
+        print(f"  {label:<21} {steps}{ratio}")
     print(f"load average at end: {load()}; logs in {logs}; {time.time() - t0:.0f} s")
 
 
