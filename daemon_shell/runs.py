@@ -107,10 +107,11 @@ def daemon_params(log_name: str, fifo_priority: int) -> list[Param]:
         Param("log.run_id", str, "", "", "run folder name; empty: UTC time stamp"),
         Param("log.enabled", bool, True, "", f"write {log_name}.mcap"),
         Param("log.frames", bool, True, "", "log every CAN frame received and sent"),
-        Param("log.backend", str, "mcap", "", "how the log is written: mcap (the Python writer on a thread of the "
+        Param("log.backend", str, "shm-foxglove", "", "how the log is written: mcap (the Python writer on a thread of the "
               "daemon), foxglove (foxglove-sdk's compiled writer on that thread; MCAP sequence numbers per channel), "
               "shm or shm-foxglove (a shared-memory ring drained by a logger process writing with the one or the "
-              "other; docs/timing.md)", choices=("mcap", "foxglove", "shm", "shm-foxglove")),
+              "other; the default: least CPU and no GIL shared with the loop, docs/timing.md)",
+              choices=("mcap", "foxglove", "shm", "shm-foxglove")),
         Param("log.shm_ring_kib", int, 8192, "KiB", "size of the shared-memory ring of log.backend=shm (8 MiB: about "
               "5 s of a controller's full log); a full ring drops and counts", min=64, max=1 << 20),
         Param("log.shm_nice", int, 5, "", "niceness of the logger process of log.backend=shm (it yields the cores "

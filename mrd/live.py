@@ -181,8 +181,16 @@ class LiveTee:
         self._log_write = log.write
         self._offer = live.offer
 
-    def write(self, topic: str, msg: Any, log_time_ns: int | None = None) -> bool:
-        ok = self._log_write(topic, msg, log_time_ns)
+    def write(self, topic: str, msg: Any, log_time_ns: int | None = None, lossy: bool = False) -> bool:
+        ok = self._log_write(topic, msg, log_time_ns, lossy)
+        if topic == logschemas.TOPIC_STEP_COMPACT:
+            # log.record=compact: the live view serves the full records it stands for, expanded only
+            # when the step topic is due (100 Hz), not every step
+            t = log_time_ns if log_time_ns is not None else time.time_ns()
+            if self.live._next_ns.get(logschemas.TOPIC_STEP, t + 1) <= t:
+                for t2, _, d2 in logschemas.expand_step_compact(msg):
+                    self._offer(t2, d2, t)
+            return ok
         self._offer(topic, msg, log_time_ns)
         return ok
 

@@ -125,7 +125,7 @@ PARAMS = [
     Param("safety.stuck_motion_mps", float, 0.01, "m/s", "piston-velocity change over the window that counts as "
           "moving (stuck-sensor check)", min=0.0, max=10.0),
     *daemon_params("controller", fifo_priority=50),
-    Param("log.record", str, "full", "", "per-step log record: full (/controller/sample and /controller/step) or "
+    Param("log.record", str, "compact", "", "per-step log record: full (/controller/sample and /controller/step) or "
           "compact (one /controller/step_compact in flat arrays, which the readers, replay and the report expand "
           "into the same two; docs/timing.md)", choices=("full", "compact")),
     # test hooks: keep at 0 in service

@@ -225,7 +225,10 @@ sc, sp = listener("mrd-ctl"), listener("mrd-plant")
 ctl = subprocess.Popen([sys.executable, "-m", "service", "--bus", BUS, "--log-dir", tmp + "/c",
                         "--summary-json", tmp + "/controller.json",
                         # lockstep: a slow plant is no fault; keep the safe state out of this test
-                        "--set", "safety.sample_timeout_ms=1000"],
+                        "--set", "safety.sample_timeout_ms=1000",
+                        # log-wide MCAP sequences (checked below) are the Python writer's; through the
+                        # logger process, as the default backend (foxglove's writer numbers per channel)
+                        "--set", "log.backend=shm"],
                        env=dict(os.environ, NOTIFY_SOCKET="@mrd-ctl"), stderr=open(tmp + "/controller.err", "w"))
 ok = wait_for(sc, "READY=1", 30, ctl)
 plant = subprocess.Popen([sys.executable, "-m", "plant_emulator", "--bus", BUS, "--mode", "lockstep",
@@ -269,7 +272,7 @@ def test_sighup_rotates_the_controller_log_without_losing_a_step(tmp_path):
         steps.append([m["step"] for _, _, m in iter_log(p, ["/controller/step"], report=rep)])
         assert rep.complete and not rep.truncated, f"{p.name}: {rep}"
         assert rep.statistics_message_count == rep.messages_in_file, f"{p.name}: summary does not match"
-        seqs += [m.sequence for m in iter_messages(p)]
+        seqs += [m.sequence for m in iter_messages(p, expand=False)]   # as stored
     assert steps[0] and steps[1], f"SIGHUP did not land mid-run: {len(steps[0])} + {len(steps[1])} steps"
     allsteps = steps[0] + steps[1]
     assert allsteps == list(range(len(allsteps))), "a step is missing or repeated across the rotation"

@@ -41,7 +41,8 @@ def _without_timing(msgs):
 
 @pytest.fixture(scope="module")
 def full_and_compact(tmp_path_factory):
-    a = regen.lockstep_run(tmp_path_factory.mktemp("full"), RUN_S, plant_log=False)
+    a = regen.lockstep_run(tmp_path_factory.mktemp("full"), RUN_S, plant_log=False,
+                           controller_overrides=["log.record=full"])
     b = regen.lockstep_run(tmp_path_factory.mktemp("compact"), RUN_S, plant_log=False,
                            controller_overrides=["log.record=compact"])
     return a, b
@@ -233,3 +234,44 @@ def test_open_run_log_picks_the_backend(tmp_path):
     finally:
         sink.close()
     assert read_log(tmp_path / "controller.mcap").report.complete
+
+
+def test_live_view_serves_full_records_from_a_compact_log_and_passes_lossy_on():
+    pytest.importorskip("foxglove", reason="foxglove-sdk not installed (pip install -e .)")
+    import socket as _socket
+    from types import SimpleNamespace as NS
+
+    from mrd import live
+
+    class Log:
+        def __init__(self):
+            self.calls = []
+
+        def write(self, topic, msg, t=None, lossy=False):
+            self.calls.append((topic, lossy))
+            return True
+
+    with _socket.socket() as so:
+        so.bind(("127.0.0.1", 0))
+        port = so.getsockname()[1]
+    pub = live.LivePublisher(live.LIVE_TOPICS["controller"], port=port, rate_hz=100.0, queue_size=1000)
+    pub._stop.set()
+    pub._thread.join(5)                         # keep what is offered in the queue
+    try:
+        inner = Log()
+        tee = live.LiveTee(inner, pub)
+        s = NS(counter=3, z_def_m=0.1, v_def_mps=0.2, f_d_n=3.0, z_s_m=0.01, dz_s_mps=0.1, i_meas_a=1.0)
+        r = NS(s1=0.5, current_a=1.5, theta=(1.0, 2.0, 3.0), Theta=(), excitation=0.1, excitation_control=0.2,
+               frozen_damper=(True, False, True), frozen_control=(), faults=0)
+        t0 = 10**12
+        for k in range(1000):
+            tee.write(logschemas.TOPIC_STEP_COMPACT, logschemas.compact_step(k, s, r, 0.001, False, "skyhook",
+                                                                             (1, 2, 3)), t0 + k * 1_000_000)
+        tee.write("/can/rx", logschemas.sent_frame(1, b"12345678", 0), t0, lossy=True)
+        got = [q[0] for q in pub._q]
+        assert got.count(logschemas.TOPIC_STEP) == got.count(logschemas.TOPIC_SAMPLE) == 100
+        step = next(q[1] for q in pub._q if q[0] == logschemas.TOPIC_STEP)
+        assert step["current_cmd_a"] == 1.5 and step["mode"] == "skyhook" and step["timing"]["latency_ns"] == 3
+        assert inner.calls[-1] == ("/can/rx", True) and len(inner.calls) == 1001
+    finally:
+        pub.stop()

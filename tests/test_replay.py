@@ -297,7 +297,7 @@ def test_every_message_validates_against_its_stored_schema(fresh_run):
                     v = validators[schema.id] = jsonschema.Draft202012Validator(s)
                 v.validate(json.loads(message.data))
                 counts[channel.topic] = counts.get(channel.topic, 0) + 1
-        expected = {"/controller/sample", "/controller/step", "/can/rx", "/can/tx"} if path == ctrl else \
+        expected = {"/controller/step_compact", "/can/rx", "/can/tx"} if path == ctrl else \
             {"/plant/truth", "/can/rx", "/can/tx"}
         assert expected <= set(counts), counts
 
