@@ -32,8 +32,9 @@ def main(argv: list[str]) -> int:
         return 2
     try:
         os.nice(int(init["nice"]))
-    except OSError:
-        pass
+    except OSError as e:     # a sandbox without setpriority (deploy/*.service allow it): runs at the daemon's
+        print(f"mrd.log.loggerd: cannot lower the logger process's priority ({e.strerror or e}); it competes "
+              "with the loops at their niceness", file=sys.stderr)
     from mrd import logschemas
     from mrd.log.format import LogError
     from mrd.log.shmlog import unpack_frame
@@ -108,7 +109,7 @@ def main(argv: list[str]) -> int:
                     skip(payload - expected)
                 ru = resource.getrusage(resource.RUSAGE_SELF)
                 log.add_metadata("mrd.loggerd", {"cpu_s": f"{ru.ru_utime + ru.ru_stime:.3f}", "records": consumed,
-                                                 "wall_s": f"{time.monotonic() - t_start:.3f}", "nice": init["nice"],
+                                                 "wall_s": f"{time.monotonic() - t_start:.3f}", "nice": os.nice(0),
                                                  "ended_by": "close" if kind == "close" else "producer gone"})
                 st = log.close()
                 if kind == "close":
