@@ -66,7 +66,10 @@ def test_compact_record_replays_bit_for_bit_and_reads_as_the_full_records(full_a
     assert all(set(m.data["timing"]) == {"t_rx_ns", "compute_ns", "latency_ns"} for m in steps)
     full_rep = LogReadReport()
     list(iter_messages(full, report=full_rep, expand=False))
-    assert stored.messages_in_file < full_rep.messages_in_file - res.steps + 10   # one record a step fewer
+    # one record a step instead of two (the other topics' counts depend on wall time: status at 50 Hz)
+    assert stored.topics[logschemas.TOPIC_STEP_COMPACT] == res.steps
+    assert full_rep.topics["/controller/sample"] == full_rep.topics["/controller/step"] == res.steps
+    assert logschemas.TOPIC_STEP_COMPACT not in full_rep.topics
     assert compact.stat().st_size < full.stat().st_size
 
 
@@ -261,7 +264,7 @@ def test_live_view_serves_full_records_from_a_compact_log_and_passes_lossy_on():
         inner = Log()
         tee = live.LiveTee(inner, pub)
         s = NS(counter=3, z_def_m=0.1, v_def_mps=0.2, f_d_n=3.0, z_s_m=0.01, dz_s_mps=0.1, i_meas_a=1.0)
-        r = NS(s1=0.5, current_a=1.5, theta=(1.0, 2.0, 3.0), Theta=(), excitation=0.1, excitation_control=0.2,
+        r = NS(s1=0.5, current_a=1.5, theta=(1.0, 2.0, 3.0), W=(), excitation=0.1, excitation_control=0.2,
                frozen_damper=(True, False, True), frozen_control=(), faults=0)
         t0 = 10**12
         for k in range(1000):

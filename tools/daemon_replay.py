@@ -141,6 +141,8 @@ class _CaptureLog:
     def write(self, topic: str, msg: Any, log_time_ns: int | None = None, lossy: bool = False) -> bool:
         if topic in (STEP, STATUS, EVENTS):
             self.records.append((topic, msg))
+        elif topic == logschemas.TOPIC_STEP_COMPACT:     # log.record=compact: the step record a reader sees
+            self.records += [(t, d) for t, _, d in logschemas.expand_step_compact(msg) if t == STEP]
         return True
 
     def stats(self):
