@@ -39,7 +39,11 @@ def open_run_log(log_dir: str | None, cfg, name: str, **mcap_kw):
     """
     from mrd.live import LiveError, open_live
     from mrd.log.format import LogError
+    import logging
+    import platform
+
     from mrd.log.shmlog import SHM_BACKENDS, ShmLog
+    from mrd.log.shmring import supported as shm_supported
     from mrd.log.writer import McapLog
 
     if not cfg["log.enabled"]:
@@ -49,6 +53,12 @@ def open_run_log(log_dir: str | None, cfg, name: str, **mcap_kw):
     folder = run_folder(log_dir, cfg)
     try:
         backend = cfg["log.backend"]
+        if backend in SHM_BACKENDS and not shm_supported():
+            # the ring relies on x86-64 store ordering: elsewhere the same writer runs on a thread
+            logging.getLogger("mrd.log").warning(
+                "log.backend=%s needs an x86-64 CPU (this is %s): writing with the %s writer on a thread "
+                "instead", backend, platform.machine(), SHM_BACKENDS[backend])
+            backend = SHM_BACKENDS[backend]
         if backend in SHM_BACKENDS:       # a shared-memory ring drained by a logger process (mrd.log.shmlog)
             sink = ShmLog(folder, name, config=cfg.as_dict(), run_id=folder.name, backend=backend,
                           ring_kib=cfg["log.shm_ring_kib"], nice=cfg["log.shm_nice"], **mcap_kw)

@@ -278,3 +278,21 @@ def test_live_view_serves_full_records_from_a_compact_log_and_passes_lossy_on():
         assert inner.calls[-1] == ("/can/rx", True) and len(inner.calls) == 1001
     finally:
         pub.stop()
+
+
+def test_off_x86_64_the_shm_backend_falls_back_to_its_writer_on_a_thread(tmp_path, monkeypatch, caplog):
+    import platform
+
+    from daemon_shell import runs
+    from service.config import SCHEMA
+
+    monkeypatch.setattr(platform, "machine", lambda: "aarch64")
+    cfg = SCHEMA.load(None, [], {})                                  # the default: shm-foxglove
+    sink = runs.open_run_log(str(tmp_path), cfg, "controller")
+    try:
+        assert isinstance(sink, McapLog) and sink._backend == "foxglove"
+    finally:
+        sink.close()
+    assert "needs an x86-64 CPU" in caplog.text
+    with pytest.raises(Exception, match="x86-64"):
+        ShmLog(tmp_path, "direct")

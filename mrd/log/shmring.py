@@ -30,7 +30,7 @@ import os
 import platform
 import struct
 
-__all__ = ["Ring", "Producer", "Consumer", "HEADER_SIZE", "KIND_JSON", "KIND_FRAME", "KIND_TOPIC"]
+__all__ = ["supported", "Ring", "Producer", "Consumer", "HEADER_SIZE", "KIND_JSON", "KIND_FRAME", "KIND_TOPIC"]
 
 HEADER_SIZE = 4096
 REC = struct.Struct("<IHBBQQ")            # payload length, topic id, kind, flags, log time ns, sequence
@@ -42,6 +42,11 @@ FLAG_LOSSY = 1
 HEAD, TAIL, WRITTEN, FAILURES, RESUMED, CONSUMED = (8 * i for i in range(6))
 _TEXT_ERROR, _TEXT_PATH = 1024, 2048      # seqlocked text fields: version u64, length u32, bytes
 _TEXT_MAX = 1000
+
+
+def supported() -> bool:
+    """True on x86-64, whose store ordering the ring relies on (see the module docstring)."""
+    return platform.machine().lower() in ("x86_64", "amd64")
 
 
 class Ring:
@@ -59,7 +64,7 @@ class Ring:
 
     @classmethod
     def create(cls, capacity: int) -> "Ring":
-        if platform.machine().lower() not in ("x86_64", "amd64"):
+        if not supported():
             raise OSError(f"the shared-memory log ring needs x86-64 store ordering (this is {platform.machine()}); "
                           "use log.backend=mcap or foxglove")
         capacity = max(1 << 16, (int(capacity) + 7) // 8 * 8)
