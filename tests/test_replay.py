@@ -28,7 +28,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mrd import cli
-from mrd.mcaplog import McapLog, read_log
+from mrd.log.reader import read_log
+from mrd.log.writer import McapLog
 from tools import core_replay as rp
 from tools import replay as replay_cli
 from tools.step_compare import Comparator
@@ -296,7 +297,7 @@ def test_every_message_validates_against_its_stored_schema(fresh_run):
                     v = validators[schema.id] = jsonschema.Draft202012Validator(s)
                 v.validate(json.loads(message.data))
                 counts[channel.topic] = counts.get(channel.topic, 0) + 1
-        expected = {"/controller/sample", "/controller/step", "/can/rx", "/can/tx"} if path == ctrl else \
+        expected = {"/controller/step_compact", "/can/rx", "/can/tx"} if path == ctrl else \
             {"/plant/truth", "/can/rx", "/can/tx"}
         assert expected <= set(counts), counts
 

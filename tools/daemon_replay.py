@@ -141,6 +141,8 @@ class _CaptureLog:
     def write(self, topic: str, msg: Any, log_time_ns: int | None = None, lossy: bool = False) -> bool:
         if topic in (STEP, STATUS, EVENTS):
             self.records.append((topic, msg))
+        elif topic == logschemas.TOPIC_STEP_COMPACT:     # log.record=compact: the step record a reader sees
+            self.records += [(t, d) for t, _, d in logschemas.expand_step_compact(msg) if t == STEP]
         return True
 
     def stats(self):
@@ -188,7 +190,8 @@ def daemon_replay(path: str | Path, overrides: Iterable[str] = (),
     from mcap.records import Attachment
 
     from mrd.canio import dict_to_frame
-    from mrd.mcaplog import LogError, LogReadReport, iter_messages
+    from mrd.log.format import LogError
+    from mrd.log.reader import LogReadReport, iter_messages
     from mrd.wire.codec import Codec
     from service.daemon import ControllerDaemon
     from tools.core_replay import load_logged_config
