@@ -1,0 +1,1475 @@
+/* cores._twin: the compiled twin of the controller core's step and the quarter-car plant's period.
+ *
+ * The pure-Python modules stay the reference (cores/controller.py, estimator.py, control_law.py,
+ * regressor.py, detmath.py, linalg.py, plant.py, actuation.py, roads.py); this file repeats them
+ * operation for operation, in the same order, so that every result is the same double, bit for bit
+ * (tests/test_twin.py). Rules kept here:
+ *   - built with -O2 -fno-fast-math -ffp-contract=off (setup.py): no fused multiply-add, no
+ *     reassociation; x86-64 doubles in SSE2 registers (no x87 excess precision);
+ *   - every expression is written with the parenthesisation Python's left-to-right evaluation gives
+ *     (a * b * c is (a * b) * c, a + b + c is (a + b) + c);
+ *   - the controller uses the project's own exp/expm1/tanh (cores.detmath) and the Newton eigenvalues
+ *     (cores.linalg), never libm's transcendentals; the plant calls libm's tanh/exp/sin/cos exactly
+ *     where the Python plant calls math.tanh/exp/sin/cos (CPython's math module calls the same libm in
+ *     the same process, so the same bits);
+ *   - Python's min/max/_clip comparisons are repeated literally (they decide which of two equal
+ *     zeros, or a NaN, comes out);
+ *   - where the Python code raises (a division by an exact zero), so does this code.
+ * State lives in C structs: one step is one call. Baseline force laws (cores.baselines) are not
+ * here: they stay pure Python (cores/twin.py chooses).
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <math.h>
+#include <string.h>
+#include <stdint.h>
+
+#if defined(__FAST_MATH__)
+#error "cores/_twin.c must not be built with -ffast-math: the twin must equal the Python reference bit for bit"
+#endif
+#if defined(__i386__) && !defined(__SSE2_MATH__)
+#error "cores/_twin.c needs SSE2 doubles (x87 excess precision would change the last bits)"
+#endif
+
+/* ------------------------------------------------------------------ cores.detmath */
+
+static const double LN2_HI = 6.93147180369123816490e-01;
+static const double LN2_LO = 1.90821492927058770002e-10;
+static const double INV_LN2 = 1.44269504088896338700e+00;
+static const double EXP_MAX = 709.782712893383973096;
+static const double EXP_MIN = -745.133219101941108420;
+static const double TANH_ONE = 19.1;
+static double C2, C3, C4, C5, C6, C7, C8, C9, C10, C11, C12, C13;   /* set from cores.detmath at import */
+
+static double expm1_reduced(double r)
+{
+    double p = C12 + r * C13;
+    p = C11 + r * p;
+    p = C10 + r * p;
+    p = C9 + r * p;
+    p = C8 + r * p;
+    p = C7 + r * p;
+    p = C6 + r * p;
+    p = C5 + r * p;
+    p = C4 + r * p;
+    p = C3 + r * p;
+    p = C2 + r * p;
+    return r + (r * r) * p;
+}
+
+static double det_exp(double x)
+{
+    if (!(x <= EXP_MAX))
+        return x != x ? x : INFINITY;
+    if (x < EXP_MIN)
+        return 0.0;
+    double k = floor(x * INV_LN2 + 0.5);
+    double r = (x - k * LN2_HI) - k * LN2_LO;
+    return ldexp(1.0 + expm1_reduced(r), (int)k);
+}
+
+static double det_expm1(double x)
+{
+    if (!(x <= EXP_MAX))
+        return x != x ? x : INFINITY;
+    if (x < -40.0)
+        return -1.0;
+    double k = floor(x * INV_LN2 + 0.5);
+    double r = (x - k * LN2_HI) - k * LN2_LO;
+    if (k == 0.0)
+        return expm1_reduced(r);
+    return ldexp(1.0 + expm1_reduced(r), (int)k) - 1.0;
+}
+
+static double det_tanh(double x)
+{
+    double a = fabs(x);
+    if (!(a < TANH_ONE))
+        return x != x ? x : copysign(1.0, x);
+    if (a == 0.0)
+        return x;
+    double e = det_expm1(a + a);
+    return copysign(e / (e + 2.0), x);
+}
+
+/* ------------------------------------------------------------------ cores.linalg */
+
+static double cubic_cos3_root(double r)
+{
+    double c = -0.5 - sqrt((1.0 - r) / 6.0);
+    if (c < -1.0)
+        c = -1.0;
+    double step = INFINITY;
+    for (int it = 0; it < 64; it++) {
+        double f = (4.0 * c * c - 3.0) * c - r;
+        double d = 12.0 * c * c - 3.0;
+        if (!(d > 0.0))
+            break;
+        double n = c - f / d;
+        if (!(c < n && n - c < step))
+            break;
+        step = n - c;
+        c = n;
+    }
+    return c;
+}
+
+static double pymin3(double a, double b, double c)
+{
+    double m = a;
+    if (b < m) m = b;
+    if (c < m) m = c;
+    return m;
+}
+
+/* a: upper triangle a11 a12 a13 a22 a23 a33 */
+static double sym3_min_eig(double a11, double a12, double a13, double a22, double a23, double a33)
+{
+    double p1 = a12 * a12 + a13 * a13 + a23 * a23;
+    if (p1 == 0.0)
+        return pymin3(a11, a22, a33);
+    double q = (a11 + a22 + a33) / 3.0;
+    double b11 = a11 - q, b22 = a22 - q, b33 = a33 - q;
+    double p2 = b11 * b11 + b22 * b22 + b33 * b33 + 2.0 * p1;
+    double p = sqrt(p2 / 6.0);
+    double p3 = p * p * p;
+    if (!(p3 > 1e-300))
+        return q;
+    double det = (b11 * (b22 * b33 - a23 * a23) - a12 * (a12 * b33 - a23 * a13) + a13 * (a12 * a23 - b22 * a13));
+    double r = det / (2.0 * p3);
+    r = r < -1.0 ? -1.0 : (r > 1.0 ? 1.0 : r);
+    return q + 2.0 * p * cubic_cos3_root(r);
+}
+
+static double sym4_min_eig(double a00, double a01, double a02, double a03, double a11, double a12, double a13,
+                           double a22, double a23, double a33)
+{
+    double q = (a00 + a11 + a22 + a33) * 0.25;
+    double b00 = a00 - q, b11 = a11 - q, b22 = a22 - q, b33 = a33 - q;
+    double off = a01 * a01 + a02 * a02 + a03 * a03 + a12 * a12 + a13 * a13 + a23 * a23;
+    double fro = b00 * b00 + b11 * b11 + b22 * b22 + b33 * b33 + 2.0 * off;
+    if (off == 0.0) {
+        double m = a00;
+        if (a11 < m) m = a11;
+        if (a22 < m) m = a22;
+        if (a33 < m) m = a33;
+        return m;
+    }
+    if (!(fro > 1e-300))
+        return q;
+    double p = sqrt(fro / 12.0);
+    double s = 1.0 / p;
+    b00 = b00 * s; b11 = b11 * s; b22 = b22 * s; b33 = b33 * s;
+    double b01 = a01 * s, b02 = a02 * s, b03 = a03 * s, b12 = a12 * s, b13 = a13 * s, b23 = a23 * s;
+    double c00 = b00 * b00 + b01 * b01 + b02 * b02 + b03 * b03;
+    double c11 = b01 * b01 + b11 * b11 + b12 * b12 + b13 * b13;
+    double c22 = b02 * b02 + b12 * b12 + b22 * b22 + b23 * b23;
+    double c33 = b03 * b03 + b13 * b13 + b23 * b23 + b33 * b33;
+    double c01 = b00 * b01 + b01 * b11 + b02 * b12 + b03 * b13;
+    double c02 = b00 * b02 + b01 * b12 + b02 * b22 + b03 * b23;
+    double c03 = b00 * b03 + b01 * b13 + b02 * b23 + b03 * b33;
+    double c12 = b01 * b02 + b11 * b12 + b12 * b22 + b13 * b23;
+    double c13 = b01 * b03 + b11 * b13 + b12 * b23 + b13 * b33;
+    double c23 = b02 * b03 + b12 * b13 + b22 * b23 + b23 * b33;
+    double tr3 = (c00 * b00 + c11 * b11 + c22 * b22 + c33 * b33
+                  + 2.0 * (c01 * b01 + c02 * b02 + c03 * b03 + c12 * b12 + c13 * b13 + c23 * b23));
+    double e3 = tr3 / 3.0;
+    double s01 = b00 * b11 - b01 * b01;
+    double s02 = b00 * b12 - b02 * b01;
+    double s03 = b00 * b13 - b03 * b01;
+    double s12 = b01 * b12 - b02 * b11;
+    double s13 = b01 * b13 - b03 * b11;
+    double s23 = b02 * b13 - b03 * b12;
+    double t01 = b02 * b13 - b12 * b03;
+    double t02 = b02 * b23 - b22 * b03;
+    double t03 = b02 * b33 - b23 * b03;
+    double t12 = b12 * b23 - b22 * b13;
+    double t13 = b12 * b33 - b23 * b13;
+    double t23 = b22 * b33 - b23 * b23;
+    double det = s01 * t23 - s02 * t13 + s03 * t12 + s12 * t03 - s13 * t02 + s23 * t01;
+    double x = -3.0, step = INFINITY;
+    for (int it = 0; it < 100; it++) {
+        double x2 = x * x;
+        double f = (x2 - 6.0) * x2 - e3 * x + det;
+        double d = (4.0 * x2 - 12.0) * x - e3;
+        if (!(d < 0.0))
+            break;
+        double n = x - f / d;
+        if (!(x < n && n - x < step))
+            break;
+        step = n - x;
+        x = n;
+    }
+    return q + p * x;
+}
+
+/* returns 0 where chol_solve3 returns None */
+static int chol_solve3(double a00, double a01, double a02, double a11, double a12, double a22,
+                       double b0, double b1, double b2, double *x)
+{
+    if (!(a00 > 0.0)) return 0;
+    double l00 = sqrt(a00);
+    double l10 = a01 / l00;
+    double l20 = a02 / l00;
+    double d = a11 - l10 * l10;
+    if (!(d > 0.0)) return 0;
+    double l11 = sqrt(d);
+    double l21 = (a12 - l20 * l10) / l11;
+    d = a22 - l20 * l20 - l21 * l21;
+    if (!(d > 0.0)) return 0;
+    double l22 = sqrt(d);
+    double y0 = b0 / l00;
+    double y1 = (b1 - l10 * y0) / l11;
+    double y2 = (b2 - l20 * y0 - l21 * y1) / l22;
+    double x2 = y2 / l22;
+    double x1 = (y1 - l21 * x2) / l11;
+    double x0 = (y0 - l10 * x1 - l20 * x2) / l00;
+    x[0] = x0; x[1] = x1; x[2] = x2;
+    return 1;
+}
+
+static int chol_solve4(double a00, double a01, double a02, double a03, double a11, double a12, double a13,
+                       double a22, double a23, double a33, double b0, double b1, double b2, double b3, double *x)
+{
+    if (!(a00 > 0.0)) return 0;
+    double l00 = sqrt(a00);
+    double l10 = a01 / l00;
+    double l20 = a02 / l00;
+    double l30 = a03 / l00;
+    double d = a11 - l10 * l10;
+    if (!(d > 0.0)) return 0;
+    double l11 = sqrt(d);
+    double l21 = (a12 - l20 * l10) / l11;
+    double l31 = (a13 - l30 * l10) / l11;
+    d = a22 - l20 * l20 - l21 * l21;
+    if (!(d > 0.0)) return 0;
+    double l22 = sqrt(d);
+    double l32 = (a23 - l30 * l20 - l31 * l21) / l22;
+    d = a33 - l30 * l30 - l31 * l31 - l32 * l32;
+    if (!(d > 0.0)) return 0;
+    double l33 = sqrt(d);
+    double y0 = b0 / l00;
+    double y1 = (b1 - l10 * y0) / l11;
+    double y2 = (b2 - l20 * y0 - l21 * y1) / l22;
+    double y3 = (b3 - l30 * y0 - l31 * y1 - l32 * y2) / l33;
+    double x3 = y3 / l33;
+    double x2 = (y2 - l32 * x3) / l22;
+    double x1 = (y1 - l21 * x2 - l31 * x3) / l11;
+    double x0 = (y0 - l10 * x1 - l20 * x2 - l30 * x3) / l00;
+    x[0] = x0; x[1] = x1; x[2] = x2; x[3] = x3;
+    return 1;
+}
+
+/* ------------------------------------------------------------------ cores.regressor */
+
+typedef struct {
+    double pole, dt, a, b;
+    int has_dt;
+} Zoh;
+
+static inline void zoh_at(Zoh *z, double dt, double *a, double *b)
+{
+    if (!z->has_dt || dt != z->dt) {
+        z->a = det_exp(-z->pole * dt);
+        z->b = -det_expm1(-z->pole * dt) / z->pole;
+        z->dt = dt;
+        z->has_dt = 1;
+    }
+    *a = z->a;
+    *b = z->b;
+}
+
+/* slowest_rate(m, gain, active) for n = 3 or 4; m full row-major n x n */
+static double slowest_rate(const double *m, int n, const double *gain, const double *active)
+{
+    int idx[4], k = 0;
+    for (int i = 0; i < n; i++)
+        if (active[i] != 0.0)
+            idx[k++] = i;
+    if (k == 0)
+        return 0.0;
+    double s[4], a[4][4];
+    for (int r = 0; r < k; r++)
+        s[r] = sqrt(gain[idx[r]]);
+    for (int r = 0; r < k; r++)
+        for (int c = 0; c < k; c++)
+            a[r][c] = s[r] * s[c] * m[idx[r] * n + idx[c]];
+    if (k == 1)
+        return a[0][0];
+    if (k == 2) {
+        double h = 0.5 * (a[0][0] + a[1][1]);
+        double d = 0.5 * (a[0][0] - a[1][1]);
+        return h - sqrt(d * d + a[0][1] * a[0][1]);
+    }
+    if (k == 3)
+        return sym3_min_eig(a[0][0], a[0][1], a[0][2], a[1][1], a[1][2], a[2][2]);
+    return sym4_min_eig(a[0][0], a[0][1], a[0][2], a[0][3], a[1][1], a[1][2], a[1][3], a[2][2], a[2][3], a[3][3]);
+}
+
+/* ------------------------------------------------------------------ cores.estimator */
+
+typedef struct {
+    /* config */
+    double gamma[3], ginv[3], theta0[3], tmin[3], tmax[3], rmin;
+    int filtered, every, adapt;
+    Zoh decay;
+    /* state */
+    double m[6], n[3], theta[3], excitation, w[3];
+    int frozen[3];
+    long long steps;
+} Est;
+
+static void est_reset(Est *e)
+{
+    memset(e->m, 0, sizeof e->m);
+    memset(e->n, 0, sizeof e->n);
+    memcpy(e->theta, e->theta0, sizeof e->theta);
+    e->excitation = 0.0;
+    e->frozen[0] = e->frozen[1] = e->frozen[2] = 1;
+    e->w[0] = e->w[1] = e->w[2] = 0.0;
+    e->steps = 0;
+}
+
+static void est_decay_only(Est *e, double dt)
+{
+    double a, b;
+    zoh_at(&e->decay, dt, &a, &b);
+    for (int i = 0; i < 6; i++) e->m[i] = a * e->m[i];
+    for (int i = 0; i < 3; i++) e->n[i] = a * e->n[i];
+}
+
+/* returns -1 on a Python exception (ZeroDivisionError), else 0 */
+static int est_step(Est *e, double dt, double z, double v, double fd, double cur, double phi2)
+{
+    double p0 = cur * phi2, p1 = v, p2 = z;
+    double a, b;
+    zoh_at(&e->decay, dt, &a, &b);
+    {
+        double *m = e->m, *n = e->n;
+        double b0 = b * p0, b1 = b * p1, b2 = b * p2;
+        double m00 = a * m[0] + b0 * p0, m01 = a * m[1] + b0 * p1, m02 = a * m[2] + b0 * p2,
+               m11 = a * m[3] + b1 * p1, m12 = a * m[4] + b1 * p2, m22 = a * m[5] + b2 * p2;
+        double n0 = a * n[0] + b0 * fd, n1 = a * n[1] + b1 * fd, n2 = a * n[2] + b2 * fd;
+        m[0] = m00; m[1] = m01; m[2] = m02; m[3] = m11; m[4] = m12; m[5] = m22;
+        n[0] = n0; n[1] = n1; n[2] = n2;
+    }
+    double m00 = e->m[0], m01 = e->m[1], m02 = e->m[2], m11 = e->m[3], m12 = e->m[4], m22 = e->m[5];
+    double n0 = e->n[0], n1 = e->n[1], n2 = e->n[2];
+    e->steps += 1;
+    double g0 = e->gamma[0], g1 = e->gamma[1], g2 = e->gamma[2];
+    double rmin = e->rmin;
+    if (e->adapt) {
+        int f0 = !(g0 * m00 >= rmin), f1 = !(g1 * m11 >= rmin), f2 = !(g2 * m22 >= rmin);
+        e->frozen[0] = f0; e->frozen[1] = f1; e->frozen[2] = f2;
+        e->w[0] = f0 ? 0.0 : 1.0; e->w[1] = f1 ? 0.0 : 1.0; e->w[2] = f2 ? 0.0 : 1.0;
+    }
+    if (e->steps % e->every == 1 || e->every == 1) {
+        double M[9] = {m00, m01, m02, m01, m11, m12, m02, m12, m22};
+        e->excitation = slowest_rate(M, 3, e->gamma, e->w);
+    }
+    double w0 = e->w[0], w1 = e->w[1], w2 = e->w[2];
+    if (w0 + w1 + w2 > 0.0) {
+        double t0 = e->theta[0], t1 = e->theta[1], t2 = e->theta[2];
+        double nw[3];
+        int ok;
+        if (e->filtered) {
+            double h0 = e->ginv[0], h1 = e->ginv[1], h2 = e->ginv[2];
+            double T = dt;
+            double u0 = 1.0 - w0, u1 = 1.0 - w1, u2 = 1.0 - w2;
+            double r0 = n0 - u1 * m01 * t1 - u2 * m02 * t2;
+            double r1 = n1 - u0 * m01 * t0 - u2 * m12 * t2;
+            double r2 = n2 - u0 * m02 * t0 - u1 * m12 * t1;
+            ok = chol_solve3(h0 + T * w0 * m00, T * w0 * w1 * m01, T * w0 * w2 * m02, h1 + T * w1 * m11,
+                             T * w1 * w2 * m12, h2 + T * w2 * m22,
+                             h0 * t0 + T * w0 * r0, h1 * t1 + T * w1 * r1, h2 * t2 + T * w2 * r2, nw);
+        } else {
+            double k0 = g0 * w0, k1 = g1 * w1, k2 = g2 * w2;
+            double err = fd - (p0 * t0 + p1 * t1 + p2 * t2);
+            double den = 1.0 + dt * (k0 * p0 * p0 + k1 * p1 * p1 + k2 * p2 * p2);
+            if (den == 0.0) {
+                PyErr_SetString(PyExc_ZeroDivisionError, "float division by zero");
+                return -1;
+            }
+            double k = dt * err / den;
+            nw[0] = t0 + k * k0 * p0; nw[1] = t1 + k * k1 * p1; nw[2] = t2 + k * k2 * p2;
+            ok = 1;
+        }
+        if (ok && isfinite(nw[0] + nw[1] + nw[2])) {
+            for (int i = 0; i < 3; i++) {
+                double x = e->tmin[i] > nw[i] ? e->tmin[i] : nw[i];      /* max(new, lo) */
+                e->theta[i] = e->tmax[i] < x ? e->tmax[i] : x;          /* min(.., hi) */
+            }
+        }
+    }
+    return 0;
+}
+
+/* ------------------------------------------------------------------ cores.control_law */
+
+#define FAULT_NONFINITE_INPUT 1
+#define FAULT_NONFINITE_ESTIMATE 2
+#define FAULT_NO_AUTHORITY 4
+
+enum { LAW_PAPER = 0, LAW_PASSIVE = 1, LAW_SKYHOOK = 2 };
+
+typedef struct {
+    /* config */
+    double K, Lambda, kfilt, kappa, gamma1[4], ginv[4], kg[4], W0[4], Wmin[4], Wmax[4], c1, k1;
+    double i_min, i_max, rate, auth_min, rmin;
+    int every, adapt;
+    Zoh mdecay, fdecay;
+    /* Eq27Filters */
+    double s1f, x2f, Psif[4], u[6], c_dt, c;
+    int started, has_c_dt;
+    /* state */
+    double W[4], m1[10], n1[4], last_current, excitation, w[4];
+    int frozen[4];
+    long long n;
+} Law;
+
+typedef struct {
+    double current, s1, W[4], excitation;
+    int faults, nW, nfrozen;      /* nW: 4 or 0 (baselines); nfrozen: 4 or 0 */
+    const int *frozen;
+} LawOut;
+
+static inline double clip(double v, double lo, double hi)
+{
+    return v < lo ? lo : (v > hi ? hi : v);
+}
+
+static void law_reset(Law *L)
+{
+    memcpy(L->W, L->W0, sizeof L->W);
+    memset(L->m1, 0, sizeof L->m1);
+    memset(L->n1, 0, sizeof L->n1);
+    L->s1f = L->x2f = 0.0;
+    memset(L->Psif, 0, sizeof L->Psif);
+    memset(L->u, 0, sizeof L->u);
+    L->started = 0;
+    L->last_current = L->i_min;
+    L->excitation = 0.0;
+    int fr = (!L->adapt || L->kappa > 0.0) ? 1 : 0;
+    for (int i = 0; i < 4; i++) { L->frozen[i] = fr; L->w[i] = 0.0; }
+    L->n = 0;
+}
+
+static void law_safe(Law *L, int fault, LawOut *o)
+{
+    L->last_current = L->i_min;
+    o->current = L->i_min;
+    o->s1 = NAN;
+    memcpy(o->W, L->W, sizeof o->W);
+    o->nW = 4;
+    o->excitation = L->excitation;
+    o->faults = fault;
+    o->frozen = L->frozen;
+    o->nfrozen = 4;
+}
+
+static int law_adapt(Law *L, double T, double s1, double q0, double q1, double q2, double q3, const double *mm,
+                     const double *nn, double *out)
+{
+    double t0 = L->W[0], t1 = L->W[1], t2 = L->W[2], t3 = L->W[3], kap = L->kappa;
+    double m00 = mm[0], m01 = mm[1], m02 = mm[2], m03 = mm[3], m11 = mm[4], m12 = mm[5], m13 = mm[6],
+           m22 = mm[7], m23 = mm[8], m33 = mm[9];
+    double n0 = nn[0], n1 = nn[1], n2 = nn[2], n3 = nn[3];
+    if (kap > 0.0) {
+        const double *kg = L->kg;
+        double rmin = L->rmin;
+        int fr[4] = {!(kg[0] * m00 >= rmin), !(kg[1] * m11 >= rmin), !(kg[2] * m22 >= rmin), !(kg[3] * m33 >= rmin)};
+        if (fr[0] != L->frozen[0] || fr[1] != L->frozen[1] || fr[2] != L->frozen[2] || fr[3] != L->frozen[3]) {
+            for (int i = 0; i < 4; i++) { L->frozen[i] = fr[i]; L->w[i] = fr[i] ? 0.0 : 1.0; }
+        }
+        double w0 = L->w[0], w1 = L->w[1], w2 = L->w[2], w3 = L->w[3];
+        double g0 = L->ginv[0], g1 = L->ginv[1], g2 = L->ginv[2], g3 = L->ginv[3];
+        double tk = T * kap;
+        if (w0 + w1 + w2 + w3 < 4.0) {
+            double u0 = 1.0 - w0, u1 = 1.0 - w1, u2 = 1.0 - w2, u3 = 1.0 - w3;
+            double a0 = w0 * (n0 - u1 * m01 * t1 - u2 * m02 * t2 - u3 * m03 * t3);
+            double a1 = w1 * (n1 - u0 * m01 * t0 - u2 * m12 * t2 - u3 * m13 * t3);
+            double a2 = w2 * (n2 - u0 * m02 * t0 - u1 * m12 * t1 - u3 * m23 * t3);
+            double a3 = w3 * (n3 - u0 * m03 * t0 - u1 * m13 * t1 - u2 * m23 * t2);
+            n0 = a0; n1 = a1; n2 = a2; n3 = a3;
+            m00 = w0 * m00; m11 = w1 * m11; m22 = w2 * m22; m33 = w3 * m33;
+            m01 = w0 * w1 * m01; m02 = w0 * w2 * m02; m03 = w0 * w3 * m03;
+            m12 = w1 * w2 * m12; m13 = w1 * w3 * m13; m23 = w2 * w3 * m23;
+        }
+        return chol_solve4(g0 + tk * m00, tk * m01, tk * m02, tk * m03, g1 + tk * m11, tk * m12, tk * m13,
+                           g2 + tk * m22, tk * m23, g3 + tk * m33,
+                           g0 * t0 + T * (s1 * q0 + kap * n0), g1 * t1 + T * (s1 * q1 + kap * n1),
+                           g2 * t2 + T * (s1 * q2 + kap * n2), g3 * t3 + T * (s1 * q3 + kap * n3), out);
+    }
+    double ts = T * s1;
+    const double *g = L->gamma1;
+    out[0] = t0 + ts * g[0] * q0; out[1] = t1 + ts * g[1] * q1;
+    out[2] = t2 + ts * g[2] * q2; out[3] = t3 + ts * g[3] * q3;
+    return 1;
+}
+
+static PyObject *zero_division(void)
+{
+    PyErr_SetString(PyExc_ZeroDivisionError, "float division by zero");
+    return NULL;
+}
+
+/* AdaptiveLaw.step; phi2 NAN-and-flag handled by the caller (have_phi2); returns -1 on an exception */
+static int law_step(Law *L, double dt, double zs, double dzs, double z, double v, double ia, int have_phi2,
+                    double phi2, int restart, const double *W_ext, LawOut *o)
+{
+    if (!isfinite(zs + dzs + z + v + ia)) {
+        law_safe(L, FAULT_NONFINITE_INPUT, o);
+        return 0;
+    }
+    double lam = L->Lambda;
+    double s1 = lam * zs + dzs;
+    if (!have_phi2)
+        phi2 = det_tanh(L->c1 * v + L->k1 * z);
+    double q0 = z, q1 = v, q2 = z * z * z, q3 = phi2 * ia;
+    double am, bm;
+    zoh_at(&L->mdecay, dt, &am, &bm);
+    double mm[10], nn[4], nw[4], s1f, x2f, f[4];
+    int ok = 1;
+    if (restart || !L->started) {
+        s1f = s1; x2f = dzs; f[0] = q0; f[1] = q1; f[2] = q2; f[3] = q3;
+        for (int i = 0; i < 10; i++) mm[i] = am * L->m1[i];
+        for (int i = 0; i < 4; i++) nn[i] = am * L->n1[i];
+        memcpy(nw, L->W, sizeof nw);
+    } else {
+        /* Eq27Filters.step */
+        double a, b_unused;
+        zoh_at(&L->fdecay, dt, &a, &b_unused);
+        if (!L->has_c_dt || dt != L->c_dt) {
+            if (dt == 0.0) { zero_division(); return -1; }
+            L->c = L->kfilt * (1.0 - a) / dt;
+            L->c_dt = dt;
+            L->has_c_dt = 1;
+        }
+        double c = L->c;
+        double e = 1.0 - c;
+        double g = c - a;
+        const double *u = L->u;
+        s1f = a * L->s1f + e * s1 + g * u[0];
+        x2f = a * L->x2f + e * dzs + g * u[1];
+        f[0] = a * L->Psif[0] + e * q0 + g * u[2];
+        f[1] = a * L->Psif[1] + e * q1 + g * u[3];
+        f[2] = a * L->Psif[2] + e * q2 + g * u[4];
+        f[3] = a * L->Psif[3] + e * q3 + g * u[5];
+        if (dt == 0.0) { zero_division(); return -1; }
+        double y = (s1f - L->s1f) / dt - L->Lambda * x2f;
+        /* accumulate4 */
+        const double *m = L->m1, *n = L->n1;
+        double b0 = bm * f[0], b1 = bm * f[1], b2 = bm * f[2], b3 = bm * f[3];
+        mm[0] = am * m[0] + b0 * f[0]; mm[1] = am * m[1] + b0 * f[1]; mm[2] = am * m[2] + b0 * f[2];
+        mm[3] = am * m[3] + b0 * f[3]; mm[4] = am * m[4] + b1 * f[1]; mm[5] = am * m[5] + b1 * f[2];
+        mm[6] = am * m[6] + b1 * f[3]; mm[7] = am * m[7] + b2 * f[2]; mm[8] = am * m[8] + b2 * f[3];
+        mm[9] = am * m[9] + b3 * f[3];
+        nn[0] = am * n[0] + b0 * y; nn[1] = am * n[1] + b1 * y; nn[2] = am * n[2] + b2 * y; nn[3] = am * n[3] + b3 * y;
+        if (L->adapt)
+            ok = law_adapt(L, dt, s1, q0, q1, q2, q3, mm, nn, nw);
+        else
+            memcpy(nw, L->W, sizeof nw);
+    }
+    if (!ok || !isfinite(nw[0] + nw[1] + nw[2] + nw[3] + nn[0] + nn[1] + nn[2] + nn[3]
+                         + mm[0] + mm[4] + mm[7] + mm[9] + s1f + x2f)) {
+        law_safe(L, FAULT_NONFINITE_ESTIMATE, o);
+        return 0;
+    }
+    double Th[4];
+    for (int i = 0; i < 4; i++) Th[i] = clip(nw[i], L->Wmin[i], L->Wmax[i]);
+    memcpy(L->W, Th, sizeof Th);
+    memcpy(L->m1, mm, sizeof mm);
+    memcpy(L->n1, nn, sizeof nn);
+    L->s1f = s1f; L->x2f = x2f;
+    memcpy(L->Psif, f, sizeof f);
+    L->u[0] = s1; L->u[1] = dzs; L->u[2] = q0; L->u[3] = q1; L->u[4] = q2; L->u[5] = q3;
+    L->started = 1;
+    L->n += 1;
+    if (L->every == 1 || L->n % L->every == 1) {
+        if (L->kappa > 0.0) {
+            const double *m = L->m1;
+            double M[16] = {m[0], m[1], m[2], m[3], m[1], m[4], m[5], m[6],
+                            m[2], m[5], m[7], m[8], m[3], m[6], m[8], m[9]};
+            L->excitation = slowest_rate(M, 4, L->kg, L->w);
+        } else {
+            L->excitation = 0.0;
+        }
+    }
+    if (W_ext != NULL)
+        for (int i = 0; i < 4; i++) Th[i] = clip(W_ext[i], L->Wmin[i], L->Wmax[i]);
+    int faults = 0;
+    double den = Th[3] * phi2, icmd;
+    if (fabs(den) < L->auth_min) {
+        icmd = L->i_min;
+        faults = FAULT_NO_AUTHORITY;
+    } else {
+        if (den == 0.0) { zero_division(); return -1; }
+        icmd = (-(Th[0] * q0 + Th[1] * q1 + Th[2] * q2) - L->K * s1 - lam * dzs) / den;
+    }
+    icmd = clip(icmd, L->i_min, L->i_max);
+    double du = L->rate * dt;
+    double last = L->last_current;
+    icmd = clip(icmd, last - du, last + du);
+    L->last_current = icmd;
+    o->current = icmd;
+    o->s1 = s1;
+    memcpy(o->W, Th, sizeof Th);
+    o->nW = 4;
+    o->excitation = L->excitation;
+    o->faults = faults;
+    o->frozen = L->frozen;
+    o->nfrozen = 4;
+    return 0;
+}
+
+/* ------------------------------------------------------------------ Python glue helpers */
+
+static PyObject *StepResultType = NULL, *MeasurementType = NULL, *TruthType = NULL;
+static PyObject *BOOLS3[8], *BOOLS4[16];
+static PyObject *S_z_def, *S_v_def, *S_f_d, *S_z_s, *S_dz_s, *S_i_meas, *S_restart;
+
+static int get_double(PyObject *obj, const char *name, double *out)
+{
+    PyObject *v = PyObject_GetAttrString(obj, name);
+    if (v == NULL) return -1;
+    double d = PyFloat_AsDouble(v);
+    Py_DECREF(v);
+    if (d == -1.0 && PyErr_Occurred()) return -1;
+    *out = d;
+    return 0;
+}
+
+static int get_int(PyObject *obj, const char *name, int *out)
+{
+    PyObject *v = PyObject_GetAttrString(obj, name);
+    if (v == NULL) return -1;
+    int t = PyObject_IsTrue(v);
+    long l = PyLong_Check(v) ? PyLong_AsLong(v) : t;
+    Py_DECREF(v);
+    if (l == -1 && PyErr_Occurred()) return -1;
+    *out = (int)l;
+    return 0;
+}
+
+static int get_vec(PyObject *obj, const char *name, double *out, Py_ssize_t n)
+{
+    PyObject *v = PyObject_GetAttrString(obj, name);
+    if (v == NULL) return -1;
+    PyObject *seq = PySequence_Fast(v, name);
+    Py_DECREF(v);
+    if (seq == NULL) return -1;
+    if (PySequence_Fast_GET_SIZE(seq) != n) {
+        PyErr_Format(PyExc_ValueError, "%s: %zd entries expected", name, n);
+        Py_DECREF(seq);
+        return -1;
+    }
+    for (Py_ssize_t i = 0; i < n; i++) {
+        out[i] = PyFloat_AsDouble(PySequence_Fast_GET_ITEM(seq, i));
+        if (out[i] == -1.0 && PyErr_Occurred()) { Py_DECREF(seq); return -1; }
+    }
+    Py_DECREF(seq);
+    return 0;
+}
+
+static PyObject *tuple_of(const double *v, int n)
+{
+    PyObject *t = PyTuple_New(n);
+    if (t == NULL) return NULL;
+    for (int i = 0; i < n; i++) {
+        PyObject *f = PyFloat_FromDouble(v[i]);
+        if (f == NULL) { Py_DECREF(t); return NULL; }
+        PyTuple_SET_ITEM(t, i, f);
+    }
+    return t;
+}
+
+static PyObject *bools(const int *b, int n)
+{
+    PyObject *t;
+    if (n == 3) t = BOOLS3[(b[0] ? 1 : 0) | (b[1] ? 2 : 0) | (b[2] ? 4 : 0)];
+    else if (n == 4) t = BOOLS4[(b[0] ? 1 : 0) | (b[1] ? 2 : 0) | (b[2] ? 4 : 0) | (b[3] ? 8 : 0)];
+    else return PyTuple_New(0);
+    Py_INCREF(t);
+    return t;
+}
+
+/* an instance of a NamedTuple class (a tuple subclass without __dict__) from n new references */
+static PyObject *named(PyObject *type, PyObject **items, int n)
+{
+    PyTypeObject *tp = (PyTypeObject *)type;
+    PyObject *r = tp->tp_alloc(tp, n);
+    if (r == NULL) {
+        for (int i = 0; i < n; i++) Py_XDECREF(items[i]);
+        return NULL;
+    }
+    for (int i = 0; i < n; i++) {
+        if (items[i] == NULL) {
+            for (int j = 0; j < n; j++) if (j != i) Py_XDECREF(items[j]);
+            /* slots already set are owned by r: clear them */
+            for (int j = 0; j < n; j++) PyTuple_SET_ITEM(r, j, NULL);
+            Py_DECREF(r);
+            return NULL;
+        }
+    }
+    for (int i = 0; i < n; i++) PyTuple_SET_ITEM(r, i, items[i]);
+    return r;
+}
+
+/* ------------------------------------------------------------------ cores.controller: Core type */
+
+typedef struct {
+    PyObject_HEAD
+    int law_kind, ce, shared;
+    double gap_reset_s, dither_a, dither_hz, dither_lo, dither_hi;
+    double ce_inv_ms, ce_ks, ce_be, ce_w13;
+    double c1, k1;
+    double passive_current, base_lambda, sky_imin, sky_imax;
+    Est est;
+    Law law;
+    double last_command_a, t_s;
+    long long restarts;
+    int started;
+} CoreObject;
+
+static void core_reset_all(CoreObject *s)
+{
+    if (s->law_kind == LAW_PAPER) law_reset(&s->law);
+    est_reset(&s->est);
+    s->last_command_a = 0.0;
+    s->t_s = 0.0;
+    s->restarts = 0;
+    s->started = 0;
+}
+
+/* Core(ref): the configuration of a reference cores.controller.ControllerCore (whose derived
+ * constants, e.g. 1/gamma, are read from it rather than recomputed) */
+static int Core_init(CoreObject *s, PyObject *args, PyObject *kw)
+{
+    PyObject *ref, *cfg = NULL, *law = NULL, *est = NULL, *estcfg = NULL, *lawcfg = NULL, *adcfg = NULL, *ce = NULL;
+    int kind, ret = -1;
+    if (!PyArg_ParseTuple(args, "Oi", &ref, &kind))
+        return -1;
+    s->law_kind = kind;
+    if (!(cfg = PyObject_GetAttrString(ref, "cfg"))) goto done;
+    if (!(law = PyObject_GetAttrString(ref, "law"))) goto done;
+    if (!(est = PyObject_GetAttrString(ref, "estimator"))) goto done;
+    if (!(estcfg = PyObject_GetAttrString(est, "cfg"))) goto done;
+    if (!(adcfg = PyObject_GetAttrString(cfg, "adaptive"))) goto done;
+    if (get_int(ref, "ce", &s->ce) || get_int(ref, "_shared", &s->shared) || get_double(ref, "_c1", &s->c1)
+        || get_double(ref, "_k1", &s->k1) || get_double(cfg, "gap_reset_s", &s->gap_reset_s)
+        || get_double(cfg, "dither_a", &s->dither_a) || get_double(cfg, "dither_hz", &s->dither_hz)
+        || get_double(adcfg, "i_min_a", &s->dither_lo) || get_double(adcfg, "i_max_a", &s->dither_hi))
+        goto done;
+    if (!(ce = PyObject_GetAttrString(ref, "_ce"))) goto done;
+    {
+        double v[4];
+        PyObject *seq = PySequence_Fast(ce, "_ce");
+        if (seq == NULL || PySequence_Fast_GET_SIZE(seq) != 4) { Py_XDECREF(seq); if (!PyErr_Occurred()) PyErr_SetString(PyExc_ValueError, "_ce"); goto done; }
+        for (int i = 0; i < 4; i++) v[i] = PyFloat_AsDouble(PySequence_Fast_GET_ITEM(seq, i));
+        Py_DECREF(seq);
+        if (PyErr_Occurred()) goto done;
+        s->ce_inv_ms = v[0]; s->ce_ks = v[1]; s->ce_be = v[2]; s->ce_w13 = v[3];
+    }
+    /* estimator */
+    {
+        Est *e = &s->est;
+        PyObject *lawname = PyObject_GetAttrString(estcfg, "law");
+        if (lawname == NULL) goto done;
+        e->filtered = PyUnicode_Check(lawname) && PyUnicode_CompareWithASCIIString(lawname, "filtered") == 0;
+        Py_DECREF(lawname);
+        if (get_vec(estcfg, "gamma", e->gamma, 3) || get_vec(est, "_ginv", e->ginv, 3)
+            || get_vec(estcfg, "theta0", e->theta0, 3) || get_vec(estcfg, "theta_min", e->tmin, 3)
+            || get_vec(estcfg, "theta_max", e->tmax, 3) || get_double(estcfg, "freeze_rate_per_s", &e->rmin)
+            || get_int(estcfg, "excitation_every", &e->every) || get_int(estcfg, "adapt", &e->adapt)
+            || get_double(estcfg, "forget_pole", &e->decay.pole))
+            goto done;
+        e->decay.has_dt = 0;
+        if (e->every < 1) { PyErr_SetString(PyExc_ValueError, "excitation_every must be >= 1"); goto done; }
+    }
+    if (kind == LAW_PAPER) {
+        Law *L = &s->law;
+        double kf;
+        if (!(lawcfg = PyObject_GetAttrString(law, "cfg"))) goto done;
+        if (get_double(lawcfg, "K", &L->K) || get_double(lawcfg, "Lambda", &L->Lambda)
+            || get_double(lawcfg, "k_filter_s", &L->kfilt) || get_double(lawcfg, "kappa", &L->kappa)
+            || get_vec(lawcfg, "gamma1", L->gamma1, 4) || get_vec(law, "_ginv", L->ginv, 4)
+            || get_vec(law, "_kg", L->kg, 4) || get_vec(law, "_W0", L->W0, 4) || get_vec(lawcfg, "W_min", L->Wmin, 4)
+            || get_vec(lawcfg, "W_max", L->Wmax, 4) || get_double(lawcfg, "c1", &L->c1)
+            || get_double(lawcfg, "k1", &L->k1) || get_double(lawcfg, "i_min_a", &L->i_min)
+            || get_double(lawcfg, "i_max_a", &L->i_max) || get_double(lawcfg, "rate_limit_a_per_s", &L->rate)
+            || get_double(lawcfg, "authority_min", &L->auth_min) || get_double(lawcfg, "freeze_rate_per_s", &L->rmin)
+            || get_int(lawcfg, "excitation_every", &L->every) || get_int(lawcfg, "adapt", &L->adapt)
+            || get_double(lawcfg, "forget_pole", &L->mdecay.pole))
+            goto done;
+        PyObject *filt = PyObject_GetAttrString(law, "filters");
+        if (filt == NULL) goto done;
+        PyObject *dec = PyObject_GetAttrString(filt, "decay");
+        Py_DECREF(filt);
+        if (dec == NULL) goto done;
+        int bad = get_double(dec, "pole", &kf);
+        Py_DECREF(dec);
+        if (bad) goto done;
+        L->fdecay.pole = kf;
+        L->mdecay.has_dt = L->fdecay.has_dt = 0;
+        L->has_c_dt = 0;
+        if (L->every < 1) { PyErr_SetString(PyExc_ValueError, "excitation_every must be >= 1"); goto done; }
+    } else if (kind == LAW_PASSIVE) {
+        if (get_double(law, "current_a", &s->passive_current) || get_double(law, "Lambda", &s->base_lambda))
+            goto done;
+    } else if (kind == LAW_SKYHOOK) {
+        if (get_double(law, "i_min_a", &s->sky_imin) || get_double(law, "i_max_a", &s->sky_imax)
+            || get_double(law, "Lambda", &s->base_lambda))
+            goto done;
+    } else {
+        PyErr_SetString(PyExc_ValueError, "unknown law kind");
+        goto done;
+    }
+    core_reset_all(s);
+    ret = 0;
+done:
+    Py_XDECREF(cfg); Py_XDECREF(law); Py_XDECREF(est); Py_XDECREF(estcfg); Py_XDECREF(lawcfg);
+    Py_XDECREF(adcfg); Py_XDECREF(ce);
+    return ret;
+}
+
+static inline int field(PyObject *m, PyObject *name, double *out)
+{
+    PyObject *v = PyObject_GetAttr(m, name);
+    if (v == NULL) return -1;
+    if (PyFloat_CheckExact(v)) {
+        *out = PyFloat_AS_DOUBLE(v);
+    } else {
+        *out = PyFloat_AsDouble(v);
+        if (*out == -1.0 && PyErr_Occurred()) { Py_DECREF(v); return -1; }
+    }
+    Py_DECREF(v);
+    return 0;
+}
+
+static int read_sample(PyObject *m, double *x)
+{
+    if ((PyObject *)Py_TYPE(m) == MeasurementType && PyTuple_GET_SIZE(m) == 6) {
+        for (int i = 0; i < 6; i++) {
+            PyObject *v = PyTuple_GET_ITEM(m, i);
+            if (PyFloat_CheckExact(v)) x[i] = PyFloat_AS_DOUBLE(v);
+            else {
+                x[i] = PyFloat_AsDouble(v);
+                if (x[i] == -1.0 && PyErr_Occurred()) return -1;
+            }
+        }
+        return 0;
+    }
+    if (field(m, S_z_def, &x[0]) || field(m, S_v_def, &x[1]) || field(m, S_f_d, &x[2]) || field(m, S_z_s, &x[3])
+        || field(m, S_dz_s, &x[4]) || field(m, S_i_meas, &x[5]))
+        return -1;
+    return 0;
+}
+
+/* step(dt_s, m, restart=False) -> StepResult */
+static PyObject *Core_step(CoreObject *s, PyObject *const *args, Py_ssize_t nargs, PyObject *kwnames)
+{
+    PyObject *restart_obj = NULL;
+    Py_ssize_t nkw = kwnames ? PyTuple_GET_SIZE(kwnames) : 0;
+    if (nargs + nkw < 2 || nargs + nkw > 3 || nargs > 3) {
+        PyErr_SetString(PyExc_TypeError, "step(dt_s, m, restart=False)");
+        return NULL;
+    }
+    if (nargs == 3) restart_obj = args[2];
+    for (Py_ssize_t i = 0; i < nkw; i++) {
+        PyObject *k = PyTuple_GET_ITEM(kwnames, i);
+        if (PyUnicode_Compare(k, S_restart) == 0 && restart_obj == NULL && nargs == 2) restart_obj = args[nargs + i];
+        else { PyErr_Format(PyExc_TypeError, "step() got an unexpected keyword argument %R", k); return NULL; }
+    }
+    if (nargs < 2) { PyErr_SetString(PyExc_TypeError, "step(dt_s, m, restart=False)"); return NULL; }
+    double dt = PyFloat_AsDouble(args[0]);
+    if (dt == -1.0 && PyErr_Occurred()) return NULL;
+    double x[6];
+    if (read_sample(args[1], x)) return NULL;
+    int restart = 0;
+    if (restart_obj != NULL && (restart = PyObject_IsTrue(restart_obj)) < 0) return NULL;
+
+    double i_app = x[5];
+    if (!isfinite(i_app)) i_app = s->last_command_a;
+    int first = !s->started;
+    if (dt > s->gap_reset_s || first) restart = 1;
+    if (restart) { s->restarts += 1; s->started = 1; }
+    s->t_s += dt;
+    Est *est = &s->est;
+    double z = x[0], v = x[1], fd = x[2];
+    double phi2 = isfinite(z + v) ? det_tanh(s->c1 * v + s->k1 * z) : NAN;
+    int fr_nan[3] = {1, 1, 1};
+    const int *fr;
+    if (isfinite(z) && isfinite(v) && isfinite(fd)) {
+        if (restart && !first) est_decay_only(est, dt);
+        else if (est_step(est, dt, z, v, fd, i_app, phi2) < 0) return NULL;
+        fr = est->frozen;
+    } else {
+        fr = fr_nan;
+    }
+    double theta[3] = {est->theta[0], est->theta[1], est->theta[2]};
+    double exc = est->excitation;
+    double Wce[4];
+    if (s->ce) {
+        double inv_ms = s->ce_inv_ms;
+        Wce[0] = -(s->ce_ks + theta[2]) * inv_ms;
+        Wce[1] = -(s->ce_be + theta[1]) * inv_ms;
+        Wce[2] = s->ce_w13;
+        Wce[3] = -theta[0] * inv_ms;
+    }
+    int any_frozen = fr[0] || fr[1] || fr[2];
+    LawOut o;
+    if (s->law_kind == LAW_PAPER) {
+        if (law_step(&s->law, dt, x[3], x[4], z, v, i_app, s->shared, phi2, restart, s->ce ? Wce : NULL, &o) < 0)
+            return NULL;
+    } else if (s->law_kind == LAW_PASSIVE) {
+        o.current = s->passive_current;
+        o.s1 = s->base_lambda * x[3] + x[4];
+        o.nW = 0; o.excitation = NAN; o.faults = 0; o.nfrozen = 0;
+    } else {
+        double dzs = x[4];
+        o.nW = 0; o.excitation = NAN; o.nfrozen = 0;
+        if (!(isfinite(dzs) && isfinite(v))) {
+            o.current = s->sky_imin; o.s1 = NAN; o.faults = FAULT_NONFINITE_INPUT;
+        } else {
+            o.current = dzs * v > 0.0 ? s->sky_imax : s->sky_imin;
+            o.s1 = s->base_lambda * x[3] + dzs;
+            o.faults = 0;
+        }
+    }
+    double icmd = o.current;
+    if (s->dither_a > 0.0 && isfinite(icmd)) {
+        double ph = s->t_s * s->dither_hz;
+        if (isnan(ph)) { PyErr_SetString(PyExc_ValueError, "cannot convert float NaN to integer"); return NULL; }
+        if (isinf(ph)) { PyErr_SetString(PyExc_OverflowError, "cannot convert float infinity to integer"); return NULL; }
+        ph -= floor(ph);
+        icmd += ph < 0.5 ? s->dither_a : -s->dither_a;
+        double lo = s->dither_lo, hi = s->dither_hi;
+        icmd = icmd < lo ? lo : (icmd > hi ? hi : icmd);
+    }
+    s->last_command_a = icmd;
+    PyObject *items[10];
+    items[0] = PyFloat_FromDouble(icmd);
+    items[1] = PyFloat_FromDouble(o.s1);
+    items[2] = tuple_of(theta, 3);
+    items[3] = o.nW ? tuple_of(o.W, 4) : PyTuple_New(0);
+    items[4] = PyFloat_FromDouble(exc);
+    items[5] = PyFloat_FromDouble(o.excitation);
+    items[6] = Py_NewRef(any_frozen ? Py_True : Py_False);
+    items[7] = PyLong_FromLong(o.faults);
+    items[8] = bools(fr, 3);
+    items[9] = o.nfrozen ? bools(o.frozen, 4) : PyTuple_New(0);
+    return named(StepResultType, items, 10);
+}
+
+static PyObject *Core_reset(CoreObject *s, PyObject *unused)
+{
+    core_reset_all(s);
+    Py_RETURN_NONE;
+}
+
+/* state(): every state variable, for tests and the views of cores.twin */
+static PyObject *Core_state(CoreObject *s, PyObject *unused)
+{
+    Est *e = &s->est;
+    PyObject *d = Py_BuildValue(
+        "{s:d,s:d,s:L,s:O,s:N,s:N,s:N,s:d,s:N,s:L}",
+        "last_command_a", s->last_command_a, "t_s", s->t_s, "restarts", s->restarts,
+        "started", s->started ? Py_True : Py_False,
+        "est_theta", tuple_of(e->theta, 3), "est_m", tuple_of(e->m, 6), "est_n", tuple_of(e->n, 3),
+        "est_excitation", e->excitation, "est_frozen", bools(e->frozen, 3), "est_steps", e->steps);
+    if (d == NULL || s->law_kind != LAW_PAPER) return d;
+    Law *L = &s->law;
+    PyObject *l = Py_BuildValue(
+        "{s:N,s:N,s:N,s:d,s:d,s:N,s:N,s:O,s:d,s:d,s:N,s:L}",
+        "W", tuple_of(L->W, 4), "m1", tuple_of(L->m1, 10), "n1", tuple_of(L->n1, 4), "s1f", L->s1f, "x2f", L->x2f,
+        "Psif", tuple_of(L->Psif, 4), "u", tuple_of(L->u, 6), "filters_started", L->started ? Py_True : Py_False,
+        "last_current_a", L->last_current, "excitation", L->excitation, "frozen", bools(L->frozen, 4), "n", L->n);
+    if (l == NULL) { Py_DECREF(d); return NULL; }
+    if (PyDict_Update(d, l) < 0) { Py_DECREF(l); Py_DECREF(d); return NULL; }
+    Py_DECREF(l);
+    return d;
+}
+
+static PyObject *Core_get_restarts(CoreObject *s, void *c) { return PyLong_FromLongLong(s->restarts); }
+static PyObject *Core_get_t_s(CoreObject *s, void *c) { return PyFloat_FromDouble(s->t_s); }
+static PyObject *Core_get_last(CoreObject *s, void *c) { return PyFloat_FromDouble(s->last_command_a); }
+static PyObject *Core_get_theta(CoreObject *s, void *c) { return tuple_of(s->est.theta, 3); }
+static PyObject *Core_get_W(CoreObject *s, void *c)
+{
+    return s->law_kind == LAW_PAPER ? tuple_of(s->law.W, 4) : PyTuple_New(0);
+}
+
+static PyGetSetDef Core_getset[] = {
+    {"restarts", (getter)Core_get_restarts, NULL, "steps that restarted the filters", NULL},
+    {"t_s", (getter)Core_get_t_s, NULL, "time since the first sample", NULL},
+    {"last_command_a", (getter)Core_get_last, NULL, "last command", NULL},
+    {"theta", (getter)Core_get_theta, NULL, "damper estimate", NULL},
+    {"W", (getter)Core_get_W, NULL, "control estimate (() for baselines)", NULL},
+    {NULL}
+};
+
+static PyMethodDef Core_methods[] = {
+    {"step", (PyCFunction)(void (*)(void))Core_step, METH_FASTCALL | METH_KEYWORDS,
+     "step(dt_s, m, restart=False) -> cores.controller.StepResult"},
+    {"reset", (PyCFunction)Core_reset, METH_NOARGS, "reset()"},
+    {"state", (PyCFunction)Core_state, METH_NOARGS, "state() -> dict of every state variable"},
+    {NULL}
+};
+
+static PyTypeObject CoreType = {
+    PyVarObject_HEAD_INIT(NULL, 0)
+    .tp_name = "cores._twin.Core",
+    .tp_basicsize = sizeof(CoreObject),
+    .tp_flags = Py_TPFLAGS_DEFAULT,
+    .tp_doc = "Compiled twin of cores.controller.ControllerCore (state in C): Core(reference_core, law_kind)",
+    .tp_new = PyType_GenericNew,
+    .tp_init = (initproc)Core_init,
+    .tp_methods = Core_methods,
+    .tp_getset = Core_getset,
+};
+
+/* ------------------------------------------------------------------ cores.plant: QuarterCarPlant period */
+
+enum { ROAD_FLAT = 0, ROAD_BUMP = 1, ROAD_SINE = 2, ROAD_ISO = 3 };
+
+typedef struct {
+    PyObject_HEAD
+    double ms, mus, ks, ksn, kt, bf, be, yI, c0, k0, c1, k1, i_max;
+    double x[4], t_s, i_cmd;
+    double coil_tau, mr_tau, i_c, i_f;
+    int road;
+    double r_h, r_len, r_speed, r_start;      /* bump */
+    double r_amp, r_freq, r_phase;            /* sine */
+    double *z_tab, *dz_tab, table_dt, fade_in;  /* iso */
+    long long N;
+} PlantObject;
+
+static inline void road_at(const PlantObject *p, double t, double *zr, double *dzr)
+{
+    switch (p->road) {
+    case ROAD_BUMP: {
+        double tau = t - p->r_start;
+        double dur = p->r_len / p->r_speed;
+        if (tau < 0.0 || tau > dur) { *zr = 0.0; *dzr = 0.0; return; }
+        double w = 2.0 * M_PI * p->r_speed / p->r_len;
+        *zr = 0.5 * p->r_h * (1.0 - cos(w * tau));
+        *dzr = 0.5 * p->r_h * w * sin(w * tau);
+        return;
+    }
+    case ROAD_SINE: {
+        double w = 2.0 * M_PI * p->r_freq;
+        double a = w * t + p->r_phase;
+        *zr = p->r_amp * sin(a);
+        *dzr = p->r_amp * w * cos(a);
+        return;
+    }
+    case ROAD_ISO: {
+        if (t <= 0.0) { *zr = 0.0; *dzr = 0.0; return; }
+        double x = t / p->table_dt;
+        double fi = trunc(x);
+        long long i = (long long)fi;
+        double frac = x - fi;
+        if (frac > 1.0 - 1e-9) { i = i + 1; frac = 0.0; }
+        else if (frac < 1e-9) frac = 0.0;
+        long long N = p->N;
+        long long j = i % N;
+        if (j < 0) j += N;
+        double z = p->z_tab[j], dz = p->dz_tab[j];
+        if (frac != 0.0) {
+            long long j1 = (j + 1) % N;
+            z += frac * (p->z_tab[j1] - z);
+            dz += frac * (p->dz_tab[j1] - dz);
+        }
+        if (t < p->fade_in) {
+            double u = t / p->fade_in;
+            double f = u * u * (3.0 - 2.0 * u);
+            dz = f * dz + 6.0 * u * (1.0 - u) / p->fade_in * z;
+            z = f * z;
+        }
+        *zr = z; *dzr = dz;
+        return;
+    }
+    default:
+        *zr = 0.0; *dzr = 0.0;
+    }
+}
+
+static inline double coil_at(const PlantObject *p, double i, double tau)
+{
+    double t1 = p->coil_tau;
+    if (t1 == 0.0) return i;
+    return i + (p->i_c - i) * exp(-tau / t1);
+}
+
+static inline double effective_at(const PlantObject *p, double i, double tau)
+{
+    double t1 = p->coil_tau, t2 = p->mr_tau;
+    if (t2 == 0.0) return coil_at(p, i, tau);
+    double u0 = p->i_c - i, w0 = p->i_f - i;
+    double e2 = exp(-tau / t2);
+    if (t1 == 0.0) return i + w0 * e2;
+    if (fabs(t1 - t2) < 1e-12 * t2) return i + w0 * e2 + u0 * (tau / t2) * e2;
+    return i + w0 * e2 + u0 * t1 / (t1 - t2) * (exp(-tau / t1) - e2);
+}
+
+static inline void deriv(const PlantObject *p, double x1, double x2, double x3, double x4, double zr, double dzr,
+                         double ia, double *o)
+{
+    double zd = x1 - x3;
+    double vd = x2 - x4;
+    double f_up = p->ks * zd + p->ksn * zd * zd * zd + p->be * vd + p->yI * ia * tanh(p->c1 * vd + p->k1 * zd)
+                  + p->c0 * vd + p->k0 * zd;
+    double f_tyre = p->kt * (x3 - zr) + p->bf * (x4 - dzr);
+    o[0] = x2;
+    o[1] = -f_up / p->ms;
+    o[2] = x4;
+    o[3] = (f_up - f_tyre) / p->mus;
+}
+
+/* QuarterCarPlant._advance_span (without the Python-side drift, which cores.twin applies) */
+static void plant_span(PlantObject *p, double dt, double cmd, long substeps)
+{
+    double c = 0.0 > cmd ? 0.0 : cmd;          /* max(cmd, 0.0) */
+    double icmd = p->i_max < c ? p->i_max : c; /* min(.., i_max) */
+    p->i_cmd = icmd;
+    double h = dt / (double)substeps;
+    double x1 = p->x[0], x2 = p->x[1], x3 = p->x[2], x4 = p->x[3];
+    double t0 = p->t_s;
+    for (long n = 0; n < substeps; n++) {
+        double ta = (double)n * h;
+        double t = t0 + ta;
+        double zr0, dzr0, zrm, dzrm, zr1, dzr1;
+        road_at(p, t, &zr0, &dzr0);
+        road_at(p, t + 0.5 * h, &zrm, &dzrm);
+        road_at(p, t + h, &zr1, &dzr1);
+        double i0 = effective_at(p, icmd, ta), im = effective_at(p, icmd, ta + 0.5 * h),
+               i1 = effective_at(p, icmd, ta + h);
+        double a[4], b[4], cc[4], d[4];
+        deriv(p, x1, x2, x3, x4, zr0, dzr0, i0, a);
+        double hh = 0.5 * h;
+        deriv(p, x1 + hh * a[0], x2 + hh * a[1], x3 + hh * a[2], x4 + hh * a[3], zrm, dzrm, im, b);
+        deriv(p, x1 + hh * b[0], x2 + hh * b[1], x3 + hh * b[2], x4 + hh * b[3], zrm, dzrm, im, cc);
+        deriv(p, x1 + h * cc[0], x2 + h * cc[1], x3 + h * cc[2], x4 + h * cc[3], zr1, dzr1, i1, d);
+        double h6 = h / 6.0;
+        x1 += h6 * (a[0] + 2.0 * (b[0] + cc[0]) + d[0]);
+        x2 += h6 * (a[1] + 2.0 * (b[1] + cc[1]) + d[1]);
+        x3 += h6 * (a[2] + 2.0 * (b[2] + cc[2]) + d[2]);
+        x4 += h6 * (a[3] + 2.0 * (b[3] + cc[3]) + d[3]);
+    }
+    /* Actuator.settle */
+    if (p->coil_tau == 0.0 && p->mr_tau == 0.0) {
+        p->i_c = p->i_f = icmd;
+    } else {
+        double i_f = effective_at(p, icmd, dt);
+        p->i_c = coil_at(p, icmd, dt);
+        p->i_f = i_f;
+    }
+    p->x[0] = x1; p->x[1] = x2; p->x[2] = x3; p->x[3] = x4;
+    p->t_s = t0 + dt;
+}
+
+static void Plant_dealloc(PlantObject *p)
+{
+    PyMem_Free(p->z_tab);
+    PyMem_Free(p->dz_tab);
+    Py_TYPE(p)->tp_free((PyObject *)p);
+}
+
+static int set_damper_consts(PlantObject *p, PyObject *d)
+{
+    return get_double(d, "y_I", &p->yI) || get_double(d, "c0", &p->c0) || get_double(d, "k0", &p->k0)
+           || get_double(d, "c1", &p->c1) || get_double(d, "k1", &p->k1) ? -1 : 0;
+}
+
+static int load_table(PyObject *road, const char *name, double **out, long long *n)
+{
+    PyObject *v = PyObject_GetAttrString(road, name);
+    if (v == NULL) return -1;
+    PyObject *seq = PySequence_Fast(v, name);
+    Py_DECREF(v);
+    if (seq == NULL) return -1;
+    Py_ssize_t len = PySequence_Fast_GET_SIZE(seq);
+    double *t = PyMem_Malloc(sizeof(double) * (len ? len : 1));
+    if (t == NULL) { Py_DECREF(seq); PyErr_NoMemory(); return -1; }
+    for (Py_ssize_t i = 0; i < len; i++) {
+        t[i] = PyFloat_AsDouble(PySequence_Fast_GET_ITEM(seq, i));
+        if (t[i] == -1.0 && PyErr_Occurred()) { PyMem_Free(t); Py_DECREF(seq); return -1; }
+    }
+    Py_DECREF(seq);
+    *out = t;
+    *n = len;
+    return 0;
+}
+
+/* Plant(ref, road_kind): the state and constants of a reference cores.plant.QuarterCarPlant */
+static int Plant_init(PlantObject *p, PyObject *args, PyObject *kw)
+{
+    PyObject *ref, *par = NULL, *dam = NULL, *road = NULL, *coil = NULL, *x = NULL;
+    int kind, ret = -1;
+    if (!PyArg_ParseTuple(args, "Oi", &ref, &kind)) return -1;
+    p->road = kind;
+    if (!(par = PyObject_GetAttrString(ref, "p")) || !(dam = PyObject_GetAttrString(ref, "damper"))
+        || !(road = PyObject_GetAttrString(ref, "road")) || !(coil = PyObject_GetAttrString(ref, "coil"))
+        || !(x = PyObject_GetAttrString(ref, "x")))
+        goto done;
+    if (get_double(par, "m_s", &p->ms) || get_double(par, "m_us", &p->mus) || get_double(par, "k_s", &p->ks)
+        || get_double(par, "k_sn", &p->ksn) || get_double(par, "k_t", &p->kt) || get_double(par, "b_f", &p->bf)
+        || get_double(par, "b_e", &p->be) || get_double(par, "i_max", &p->i_max) || set_damper_consts(p, dam)
+        || get_double(ref, "t_s", &p->t_s) || get_double(ref, "i_cmd_a", &p->i_cmd)
+        || get_double(coil, "coil_tau_s", &p->coil_tau) || get_double(coil, "mr_tau_s", &p->mr_tau)
+        || get_double(coil, "i_c", &p->i_c) || get_double(coil, "i_f", &p->i_f))
+        goto done;
+    {
+        PyObject *seq = PySequence_Fast(x, "x");
+        if (seq == NULL) goto done;
+        if (PySequence_Fast_GET_SIZE(seq) != 4) { Py_DECREF(seq); PyErr_SetString(PyExc_ValueError, "x: 4 states"); goto done; }
+        for (int i = 0; i < 4; i++) p->x[i] = PyFloat_AsDouble(PySequence_Fast_GET_ITEM(seq, i));
+        Py_DECREF(seq);
+        if (PyErr_Occurred()) goto done;
+    }
+    if (kind == ROAD_BUMP) {
+        if (get_double(road, "height_m", &p->r_h) || get_double(road, "length_m", &p->r_len)
+            || get_double(road, "speed_mps", &p->r_speed) || get_double(road, "start_s", &p->r_start))
+            goto done;
+    } else if (kind == ROAD_SINE) {
+        if (get_double(road, "amplitude_m", &p->r_amp) || get_double(road, "frequency_hz", &p->r_freq)
+            || get_double(road, "phase_rad", &p->r_phase))
+            goto done;
+    } else if (kind == ROAD_ISO) {
+        long long n1, n2;
+        PyMem_Free(p->z_tab); PyMem_Free(p->dz_tab);
+        p->z_tab = p->dz_tab = NULL;
+        if (load_table(road, "_z", &p->z_tab, &n1) || load_table(road, "_dz", &p->dz_tab, &n2)
+            || get_double(road, "table_dt_s", &p->table_dt) || get_double(road, "fade_in_s", &p->fade_in))
+            goto done;
+        PyObject *nobj = PyObject_GetAttrString(road, "_N");
+        if (nobj == NULL) goto done;
+        p->N = PyLong_AsLongLong(nobj);
+        Py_DECREF(nobj);
+        if (PyErr_Occurred()) goto done;
+        if (p->N <= 0 || n1 != p->N || n2 != p->N) { PyErr_SetString(PyExc_ValueError, "iso road table size"); goto done; }
+    } else if (kind != ROAD_FLAT) {
+        PyErr_SetString(PyExc_ValueError, "unknown road kind");
+        goto done;
+    }
+    ret = 0;
+done:
+    Py_XDECREF(par); Py_XDECREF(dam); Py_XDECREF(road); Py_XDECREF(coil); Py_XDECREF(x);
+    return ret;
+}
+
+static PyObject *Plant_span(PlantObject *p, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (nargs != 3) { PyErr_SetString(PyExc_TypeError, "span(dt_s, current_cmd_a, substeps)"); return NULL; }
+    double dt = PyFloat_AsDouble(args[0]);
+    if (dt == -1.0 && PyErr_Occurred()) return NULL;
+    double cmd = PyFloat_AsDouble(args[1]);
+    if (cmd == -1.0 && PyErr_Occurred()) return NULL;
+    long n = PyLong_AsLong(args[2]);
+    if (n == -1 && PyErr_Occurred()) return NULL;
+    if (n < 1) { PyErr_SetString(PyExc_ValueError, "substeps must be >= 1"); return NULL; }
+    plant_span(p, dt, cmd, n);
+    Py_RETURN_NONE;
+}
+
+static inline void currents(const PlantObject *p, double *ic, double *iff)
+{
+    if (p->coil_tau == 0.0 && p->mr_tau == 0.0) { *ic = *iff = p->i_cmd; }
+    else { *ic = p->i_c; *iff = p->i_f; }
+}
+
+static inline double damper_force(const PlantObject *p, double i, double zd, double vd)
+{
+    return p->yI * i * tanh(p->c1 * vd + p->k1 * zd) + p->c0 * vd + p->k0 * zd;
+}
+
+/* measure() without noise: a cores.plant.Measurement */
+static PyObject *Plant_measure(PlantObject *p, PyObject *unused)
+{
+    double x1 = p->x[0], x2 = p->x[1], x3 = p->x[2], x4 = p->x[3];
+    double zd = x1 - x3, vd = x2 - x4, ic, iff;
+    currents(p, &ic, &iff);
+    PyObject *items[6] = {PyFloat_FromDouble(zd), PyFloat_FromDouble(vd),
+                          PyFloat_FromDouble(damper_force(p, iff, zd, vd)), PyFloat_FromDouble(x1),
+                          PyFloat_FromDouble(x2), PyFloat_FromDouble(ic)};
+    return named(MeasurementType, items, 6);
+}
+
+static PyObject *Plant_truth(PlantObject *p, PyObject *unused)
+{
+    double x1 = p->x[0], x2 = p->x[1], x3 = p->x[2], x4 = p->x[3];
+    double zr, dzr, ic, iff, dv[4];
+    road_at(p, p->t_s, &zr, &dzr);
+    double zd = x1 - x3, vd = x2 - x4;
+    currents(p, &ic, &iff);
+    double tyre = p->kt * (x3 - zr) + p->bf * (x4 - dzr);
+    deriv(p, x1, x2, x3, x4, zr, dzr, iff, dv);
+    double dam[3] = {p->yI, p->c0, p->k0};
+    PyObject *items[12] = {PyFloat_FromDouble(p->t_s), tuple_of(p->x, 4), PyFloat_FromDouble(zr),
+                           PyFloat_FromDouble(dzr), PyFloat_FromDouble(zd), PyFloat_FromDouble(vd),
+                           PyFloat_FromDouble(damper_force(p, iff, zd, vd)), PyFloat_FromDouble(tyre),
+                           PyFloat_FromDouble(dv[1]), PyFloat_FromDouble(ic), PyFloat_FromDouble(p->i_cmd),
+                           tuple_of(dam, 3)};
+    return named(TruthType, items, 12);
+}
+
+static PyObject *Plant_set_damper(PlantObject *p, PyObject *d)
+{
+    if (set_damper_consts(p, d)) return NULL;
+    Py_RETURN_NONE;
+}
+
+static PyObject *Plant_get_x(PlantObject *p, void *c) { return tuple_of(p->x, 4); }
+static PyObject *Plant_get_t(PlantObject *p, void *c) { return PyFloat_FromDouble(p->t_s); }
+static int Plant_set_t(PlantObject *p, PyObject *v, void *c)
+{
+    if (v == NULL) { PyErr_SetString(PyExc_AttributeError, "t_s cannot be deleted"); return -1; }
+    double d = PyFloat_AsDouble(v);
+    if (d == -1.0 && PyErr_Occurred()) return -1;
+    p->t_s = d;
+    return 0;
+}
+static PyObject *Plant_get_icmd(PlantObject *p, void *c) { return PyFloat_FromDouble(p->i_cmd); }
+static PyObject *Plant_get_ic(PlantObject *p, void *c) { return PyFloat_FromDouble(p->i_c); }
+static PyObject *Plant_get_if(PlantObject *p, void *c) { return PyFloat_FromDouble(p->i_f); }
+
+static PyGetSetDef Plant_getset[] = {
+    {"x", (getter)Plant_get_x, NULL, "states z_s, dz_s, z_us, dz_us", NULL},
+    {"t_s", (getter)Plant_get_t, (setter)Plant_set_t, "plant time", NULL},
+    {"i_cmd_a", (getter)Plant_get_icmd, NULL, "held command", NULL},
+    {"i_c", (getter)Plant_get_ic, NULL, "coil current state", NULL},
+    {"i_f", (getter)Plant_get_if, NULL, "effective current state", NULL},
+    {NULL}
+};
+
+static PyMethodDef Plant_methods[] = {
+    {"span", (PyCFunction)(void (*)(void))Plant_span, METH_FASTCALL, "span(dt_s, current_cmd_a, substeps)"},
+    {"measure", (PyCFunction)Plant_measure, METH_NOARGS, "noise-free Measurement"},
+    {"truth", (PyCFunction)Plant_truth, METH_NOARGS, "Truth"},
+    {"set_damper", (PyCFunction)Plant_set_damper, METH_O, "set_damper(DamperParams)"},
+    {NULL}
+};
+
+static PyTypeObject PlantType = {
+    PyVarObject_HEAD_INIT(NULL, 0)
+    .tp_name = "cores._twin.Plant",
+    .tp_basicsize = sizeof(PlantObject),
+    .tp_flags = Py_TPFLAGS_DEFAULT,
+    .tp_doc = "Compiled twin of cores.plant.QuarterCarPlant's period: Plant(reference_plant, road_kind)",
+    .tp_new = PyType_GenericNew,
+    .tp_init = (initproc)Plant_init,
+    .tp_dealloc = (destructor)Plant_dealloc,
+    .tp_methods = Plant_methods,
+    .tp_getset = Plant_getset,
+};
+
+/* ------------------------------------------------------------------ module */
+
+static PyObject *m_exp(PyObject *self, PyObject *x)
+{
+    double v = PyFloat_AsDouble(x);
+    if (v == -1.0 && PyErr_Occurred()) return NULL;
+    return PyFloat_FromDouble(det_exp(v));
+}
+static PyObject *m_expm1(PyObject *self, PyObject *x)
+{
+    double v = PyFloat_AsDouble(x);
+    if (v == -1.0 && PyErr_Occurred()) return NULL;
+    return PyFloat_FromDouble(det_expm1(v));
+}
+static PyObject *m_tanh(PyObject *self, PyObject *x)
+{
+    double v = PyFloat_AsDouble(x);
+    if (v == -1.0 && PyErr_Occurred()) return NULL;
+    return PyFloat_FromDouble(det_tanh(v));
+}
+
+static PyObject *m_sym3(PyObject *self, PyObject *args)
+{
+    double a[6];
+    if (!PyArg_ParseTuple(args, "dddddd", &a[0], &a[1], &a[2], &a[3], &a[4], &a[5])) return NULL;
+    return PyFloat_FromDouble(sym3_min_eig(a[0], a[1], a[2], a[3], a[4], a[5]));
+}
+
+static PyObject *m_sym4(PyObject *self, PyObject *args)
+{
+    double a[10];
+    if (!PyArg_ParseTuple(args, "dddddddddd", &a[0], &a[1], &a[2], &a[3], &a[4], &a[5], &a[6], &a[7], &a[8], &a[9]))
+        return NULL;
+    return PyFloat_FromDouble(sym4_min_eig(a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7], a[8], a[9]));
+}
+
+/* set_types(StepResult, Measurement, Truth, detmath_module) */
+static PyObject *m_set_types(PyObject *self, PyObject *args)
+{
+    PyObject *sr, *me, *tr, *dm;
+    if (!PyArg_ParseTuple(args, "OOOO", &sr, &me, &tr, &dm)) return NULL;
+    PyObject *all[3] = {sr, me, tr};
+    for (int i = 0; i < 3; i++) {
+        if (!PyType_Check(all[i]) || !PyType_IsSubtype((PyTypeObject *)all[i], &PyTuple_Type)) {
+            PyErr_SetString(PyExc_TypeError, "set_types: NamedTuple classes expected");
+            return NULL;
+        }
+    }
+    Py_XSETREF(StepResultType, Py_NewRef(sr));
+    Py_XSETREF(MeasurementType, Py_NewRef(me));
+    Py_XSETREF(TruthType, Py_NewRef(tr));
+    /* the Taylor coefficients, taken from the reference module itself */
+    const char *names[12] = {"_C2", "_C3", "_C4", "_C5", "_C6", "_C7", "_C8", "_C9", "_C10", "_C11", "_C12", "_C13"};
+    double *dst[12] = {&C2, &C3, &C4, &C5, &C6, &C7, &C8, &C9, &C10, &C11, &C12, &C13};
+    for (int i = 0; i < 12; i++)
+        if (get_double(dm, names[i], dst[i])) return NULL;
+    Py_RETURN_NONE;
+}
+
+static PyMethodDef module_methods[] = {
+    {"exp", m_exp, METH_O, "cores.detmath.exp"},
+    {"expm1", m_expm1, METH_O, "cores.detmath.expm1"},
+    {"tanh", m_tanh, METH_O, "cores.detmath.tanh"},
+    {"sym3_min_eig", m_sym3, METH_VARARGS, "cores.linalg.sym3_min_eig on the upper triangle a11 a12 a13 a22 a23 a33"},
+    {"sym4_min_eig", m_sym4, METH_VARARGS, "cores.linalg.sym4_min_eig"},
+    {"set_types", m_set_types, METH_VARARGS, "set_types(StepResult, Measurement, Truth, cores.detmath)"},
+    {NULL}
+};
+
+static struct PyModuleDef twin_module = {
+    PyModuleDef_HEAD_INIT, "cores._twin",
+    "Compiled twin of the controller core's step and the quarter-car plant's period (see cores/twin.py)",
+    -1, module_methods,
+};
+
+PyMODINIT_FUNC PyInit__twin(void)
+{
+    if (PyType_Ready(&CoreType) < 0 || PyType_Ready(&PlantType) < 0) return NULL;
+    PyObject *m = PyModule_Create(&twin_module);
+    if (m == NULL) return NULL;
+    for (int i = 0; i < 8; i++) {
+        BOOLS3[i] = PyTuple_Pack(3, (i & 1) ? Py_True : Py_False, (i & 2) ? Py_True : Py_False,
+                                 (i & 4) ? Py_True : Py_False);
+        if (BOOLS3[i] == NULL) return NULL;
+    }
+    for (int i = 0; i < 16; i++) {
+        BOOLS4[i] = PyTuple_Pack(4, (i & 1) ? Py_True : Py_False, (i & 2) ? Py_True : Py_False,
+                                 (i & 4) ? Py_True : Py_False, (i & 8) ? Py_True : Py_False);
+        if (BOOLS4[i] == NULL) return NULL;
+    }
+    S_z_def = PyUnicode_InternFromString("z_def_m");
+    S_v_def = PyUnicode_InternFromString("v_def_mps");
+    S_f_d = PyUnicode_InternFromString("f_d_n");
+    S_z_s = PyUnicode_InternFromString("z_s_m");
+    S_dz_s = PyUnicode_InternFromString("dz_s_mps");
+    S_i_meas = PyUnicode_InternFromString("i_meas_a");
+    S_restart = PyUnicode_InternFromString("restart");
+    Py_INCREF(&CoreType);
+    Py_INCREF(&PlantType);
+    if (PyModule_AddObject(m, "Core", (PyObject *)&CoreType) < 0 || PyModule_AddObject(m, "Plant", (PyObject *)&PlantType) < 0)
+        return NULL;
+    PyModule_AddIntConstant(m, "LAW_PAPER", LAW_PAPER);
+    PyModule_AddIntConstant(m, "LAW_PASSIVE", LAW_PASSIVE);
+    PyModule_AddIntConstant(m, "LAW_SKYHOOK", LAW_SKYHOOK);
+    PyModule_AddIntConstant(m, "ROAD_FLAT", ROAD_FLAT);
+    PyModule_AddIntConstant(m, "ROAD_BUMP", ROAD_BUMP);
+    PyModule_AddIntConstant(m, "ROAD_SINE", ROAD_SINE);
+    PyModule_AddIntConstant(m, "ROAD_ISO", ROAD_ISO);
+    return m;
+}

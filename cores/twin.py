@@ -1,0 +1,253 @@
+"""The two backends of the hot path: the pure-Python reference and its compiled twin (`cores._twin`).
+
+`python` is the reference (cores.controller, cores.estimator, cores.control_law, cores.regressor,
+cores.detmath, cores.linalg, cores.plant, cores.actuation). `compiled` is the C extension built from
+cores/_twin.c by setup.py (optional: without a compiler the package installs without it). The twin gives
+the same results bit for bit (tests/test_twin.py); it only runs them faster, with the state in C structs.
+
+What the twin covers (docs/backend.md):
+- the controller core step for `COMPILED_CONTROLLERS` (the paper's law in all its variants, the estimator
+  with both laws, passive, skyhook); the force-law baselines of `cores.baselines` stay pure Python on
+  either backend (`make_core` hands them the reference class);
+- the quarter-car plant's period (RK4 with the actuator lags) on the built-in road kinds (flat, bump,
+  sine, ISO 8608); sensor noise and damper drift stay in Python around it; the damper test bench
+  (`DamperBenchPlant`, no integration) stays pure Python.
+
+Selection: `select(requested, stderr)` turns a `--backend` value (or None: the default) into the backend
+used: `compiled` when it is built, else `python`, saying so once on `stderr` (the stream is passed in:
+this module does no I/O of its own). The environment variable `MRD_BACKEND` (python|compiled) sets the
+default (CI runs the bit-identity tests once per backend with it); an explicit request wins.
+"""
+from __future__ import annotations
+
+import os
+
+from cores import detmath
+from cores.control_law import AdaptiveLaw, PassiveLaw, SkyhookLaw
+from cores.controller import ControllerCore, CoreConfig, StepResult
+from cores.plant import Measurement, QuarterCarPlant, Truth
+from cores.roads import BumpRoad, FlatRoad, IsoRoad, SineRoad
+
+BACKENDS = ("python", "compiled")
+ENV_VAR = "MRD_BACKEND"
+COMPILED_CONTROLLERS = ("adaptive", "adaptive-ce", "frozen", "gradient", "passive", "skyhook")
+
+try:
+    from cores import _twin
+except ImportError as _exc:          # not built (no compiler at install time), or a broken build
+    _twin = None
+    IMPORT_ERROR = f"{type(_exc).__name__}: {_exc}"
+else:
+    IMPORT_ERROR = None
+    _twin.set_types(StepResult, Measurement, Truth, detmath)
+
+
+class BackendError(ValueError):
+    """An unusable backend request; the message says what to do."""
+
+
+def compiled_available() -> bool:
+    return _twin is not None
+
+
+_noticed = False
+
+
+def fallback_notice() -> str:
+    return ("mrd: the compiled twin (cores._twin) is not built"
+            + (f" ({IMPORT_ERROR})" if IMPORT_ERROR else "")
+            + ": using the pure-Python backend (same results, slower). To build it install a C compiler and "
+              "Python's headers (Debian: apt install gcc python3-dev) and reinstall (make venv).")
+
+
+def default_backend() -> str:
+    env = os.environ.get(ENV_VAR, "").strip().lower()
+    if env:
+        if env not in BACKENDS:
+            raise BackendError(f"{ENV_VAR}={env!r}: must be one of {', '.join(BACKENDS)} (or unset)")
+        return env
+    return "compiled" if compiled_available() else "python"
+
+
+def select(requested: str | None = None, stderr=None) -> str:
+    """The backend to use for a request (None: the default). An explicit `compiled` without the built
+    extension is a BackendError; the default falls back to `python` and writes `fallback_notice()` to
+    `stderr` once per process."""
+    global _noticed
+    if requested is not None:
+        requested = str(requested).strip().lower()
+        if requested not in BACKENDS:
+            raise BackendError(f"backend must be one of {', '.join(BACKENDS)}, not {requested!r}")
+    want = requested or default_backend()
+    if want == "compiled" and not compiled_available():
+        if requested == "compiled" or os.environ.get(ENV_VAR, "").strip().lower() == "compiled":
+            raise BackendError("the compiled backend was asked for but cores._twin is not built"
+                               + (f" ({IMPORT_ERROR})" if IMPORT_ERROR else "")
+                               + ": install gcc and python3-dev and reinstall (make venv), or use --backend python")
+        want = "python"
+    if not compiled_available() and requested is None and not _noticed:
+        _noticed = True
+        if stderr is not None:
+            print(fallback_notice(), file=stderr)
+    return want
+
+
+# ---------------------------------------------------------------------------------------------- core
+
+_LAW_KIND = {AdaptiveLaw: "LAW_PAPER", PassiveLaw: "LAW_PASSIVE", SkyhookLaw: "LAW_SKYHOOK"}
+
+
+class _View:
+    """Read-only view of the compiled state under the reference object's names (logs, status frames)."""
+
+    def __init__(self, c, ref, prefix: str, names: dict):
+        self._c, self.cfg, self._prefix, self._names = c, getattr(ref, "cfg", None), prefix, names
+        self.name = getattr(ref, "name", None)
+
+    def __getattr__(self, item):
+        key = self._names.get(item)
+        if key is None:
+            raise AttributeError(item)
+        return self._c.state()[key]
+
+
+_EST_NAMES = {"theta": "est_theta", "excitation": "est_excitation", "frozen": "est_frozen", "_m": "est_m",
+              "_n": "est_n", "_steps": "est_steps"}
+_LAW_NAMES = {"W": "W", "_m1": "m1", "_n1": "n1", "s1f": "s1f", "x2f": "x2f", "Psif": "Psif",
+              "last_current_a": "last_current_a", "excitation": "excitation", "frozen": "frozen", "_n": "n"}
+
+
+class CompiledCore:
+    """`ControllerCore` with the state in C: `step(dt_s, m, restart=False)` is one call into cores._twin
+    and returns the same `StepResult`, bit for bit. Build it with `make_core`."""
+
+    backend = "compiled"
+
+    def __init__(self, cfg: CoreConfig = CoreConfig()):
+        if _twin is None:
+            raise BackendError(fallback_notice())
+        ref = ControllerCore(cfg)
+        kind = _LAW_KIND.get(type(ref.law))
+        if kind is None or ref._hand_over_estimate is not None:
+            raise BackendError(f"controller {cfg.controller!r} has no compiled twin (pure Python only)")
+        self.cfg = cfg
+        self._c = _twin.Core(ref, getattr(_twin, kind))
+        self.step = self._c.step             # an instance attribute: core.step(...) is the C call itself
+        self.estimator = _View(self._c, ref.estimator, "est", _EST_NAMES)
+        self.law = _View(self._c, ref.law, "law", _LAW_NAMES if kind == "LAW_PAPER" else {})
+        self.ce = ref.ce
+
+    def reset(self) -> None:
+        self._c.reset()
+
+    def state(self) -> dict:
+        return self._c.state()
+
+    restarts = property(lambda self: self._c.restarts)
+    t_s = property(lambda self: self._c.t_s)
+    last_command_a = property(lambda self: self._c.last_command_a)
+
+
+def make_core(cfg: CoreConfig, backend: str = "python"):
+    """The controller core for `cfg` on `backend` (a value `select` returned): `CompiledCore` for the
+    controllers the twin covers, the reference `ControllerCore` otherwise (baselines)."""
+    if backend not in BACKENDS:
+        raise BackendError(f"backend must be one of {', '.join(BACKENDS)}, not {backend!r}")
+    if backend == "compiled" and cfg.controller in COMPILED_CONTROLLERS:
+        return CompiledCore(cfg)
+    return ControllerCore(cfg)
+
+
+# ---------------------------------------------------------------------------------------------- plant
+
+_ROAD_KIND = {FlatRoad: "ROAD_FLAT", BumpRoad: "ROAD_BUMP", SineRoad: "ROAD_SINE", IsoRoad: "ROAD_ISO"}
+
+
+class _CoilView:
+    __slots__ = ("_c", "coil_tau_s", "mr_tau_s")
+
+    def __init__(self, c, coil):
+        self._c, self.coil_tau_s, self.mr_tau_s = c, coil.coil_tau_s, coil.mr_tau_s
+
+    @property
+    def ideal(self) -> bool:
+        return self.coil_tau_s == 0.0 and self.mr_tau_s == 0.0
+
+    i_c = property(lambda self: self._c.i_c)
+    i_f = property(lambda self: self._c.i_f)
+
+
+class CompiledQuarterCarPlant:
+    """`QuarterCarPlant` with the states and the RK4 period in C (cores._twin.Plant); sensor noise and
+    damper drift stay in Python around it. Same interface, same bits. Build it with `compile_plant`."""
+
+    backend = "compiled"
+
+    def __init__(self, ref: QuarterCarPlant):
+        kind = _ROAD_KIND.get(type(ref.road))
+        if _twin is None or kind is None or type(ref) is not QuarterCarPlant:
+            raise BackendError("no compiled twin for this plant or road")
+        self.p, self.road, self.substeps = ref.p, ref.road, ref.substeps
+        self.noise, self.drift, self.damper = ref.noise, ref.drift, ref.damper
+        self._c = _twin.Plant(ref, getattr(_twin, kind))
+        self.coil = _CoilView(self._c, ref.coil)
+        self.truth = self._c.truth
+        if not self.noise.active:
+            self.measure = self._c.measure
+
+    x = property(lambda self: self._c.x)
+    i_cmd_a = property(lambda self: self._c.i_cmd_a)
+
+    @property
+    def t_s(self) -> float:
+        return self._c.t_s
+
+    @t_s.setter
+    def t_s(self, v: float) -> None:
+        self._c.t_s = v
+
+    def measure(self) -> Measurement:
+        return self.noise.apply(self._c.measure())
+
+    def advance(self, dt_s: float, current_cmd_a: float) -> None:
+        self._c.span(dt_s, current_cmd_a, self.substeps)
+        if self.drift is not None:
+            self._end_period()
+
+    def advance_segments(self, dt_s: float, segments) -> None:
+        """As `QuarterCarPlant.advance_segments` (the same pieces, the same sub-step counts)."""
+        if len(segments) == 1:
+            self.advance(dt_s, segments[0][1])
+            return
+        import math
+
+        t_end = self.t_s + dt_s
+        h_max = dt_s / self.substeps
+        span_c = self._c.span
+        for j, (off, i_a) in enumerate(segments):
+            end = segments[j + 1][0] if j + 1 < len(segments) else dt_s
+            span = end - off
+            if span > 0.0:
+                span_c(span, i_a, max(1, math.ceil(span / h_max - 1e-9)))
+        self.t_s = t_end
+        if self.drift is not None:
+            self._end_period()
+
+    def _end_period(self) -> None:
+        d = self.drift.at(self.p.damper, self.t_s)
+        self.damper = d
+        self._c.set_damper(d)
+
+
+def compile_plant(plant, backend: str = "python"):
+    """`plant` itself on the python backend (or when the twin does not cover it: the bench, a road kind
+    of its own), else a `CompiledQuarterCarPlant` starting from its state."""
+    if backend == "compiled" and _twin is not None and type(plant) is QuarterCarPlant \
+            and type(plant.road) in _ROAD_KIND:
+        return CompiledQuarterCarPlant(plant)
+    return plant
+
+
+def backend_of(obj) -> str:
+    """Which backend a core or plant object runs on."""
+    return getattr(obj, "backend", "python")
