@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from array import array
 import math
 import sys
 import time
@@ -31,6 +32,7 @@ from cores.actuation import CommandSchedule
 from cores.scenarios import Scenario, ScenarioError, load_scenario
 from service.config import core_config
 from cores.controller import CONTROLLERS, ControllerCore, CoreConfig
+from cores import twin
 
 
 # mrd-sim keeps every period's row in memory (~130 bytes): 600 s is about 80 MB; longer runs belong on
@@ -58,6 +60,7 @@ class Series:
     dz_s_mps: np.ndarray | None = None     # body velocity (for s1)
 
 
+REC_COLS = 20               # run(): t, z_s, acc, z_def, v_def, f_d, tyre, z_r, current, dz_s, theta_true (3), theta (3), W (4)
 TRACK_AFTER_S = 10.0        # damper tracking is judged after this much time (the estimator's start-up)
 TRACK_LAG_MAX_ERR_PCT = 10.0  # a lag is only reported for an estimate that tracks (max error below this, %)
 TIMELINE_STEP_S = 1.0       # truth and estimates over time in `--json`: one row per this many seconds
@@ -171,6 +174,8 @@ class SimResult:
     commands: list[float]
     wall_s: float
     steps: int
+    backend: str = "python"          # the core's backend (baselines: python on either, cores.twin)
+    plant_backend: str = "python"    # the plant's (the damper bench: python on either, cores.twin)
 
     @property
     def realtime_factor(self) -> float:
@@ -178,24 +183,32 @@ class SimResult:
 
 
 def run(scenario: Scenario, core_cfg: CoreConfig, period_s: float = CONTROL_PERIOD_S,
-        wire=None, progress: Callable[[float], None] | None = None, command_delay_s: float = 0.0) -> SimResult:
+        wire=None, progress: Callable[[float], None] | None = None, command_delay_s: float = 0.0,
+        backend: str | None = None) -> SimResult:
     """Run one scenario closed loop. `wire` (a `mrd.wire.quantize.SensorWire`) models the bus: samples
     are saturated and quantised as the DBC carries them, and so is the commanded current. The command
-    computed from sample k acts from t_k + command_delay_s; `commands` lists them as computed."""
+    computed from sample k acts from t_k + command_delay_s; `commands` lists them as computed.
+    `backend` (`cores.twin`): python, compiled, or None for the default (compiled when built); the
+    results are the same bits either way."""
     if not command_delay_s >= 0.0:
         raise ValueError("command_delay_s must be >= 0")
+    backend = twin.select(backend, sys.stderr)
     sched = CommandSchedule()
-    plant = scenario.make_plant()
+    plant = twin.compile_plant(scenario.make_plant(), backend)
     params = plant.p
-    core = ControllerCore(core_cfg)
+    core = twin.make_core(core_cfg, backend)
     n = int(round(scenario.duration_s / period_s)) + 1
-    cols = {k: np.empty(n) for k in ("t", "zs", "acc", "zd", "vd", "fd", "tyre", "zr", "cur", "dzs")}
-    theta = np.empty((n, 3))
-    theta_true = np.empty((n, 3))
-    W = np.full((n, 4), np.nan)
+    # one flat row of REC_COLS doubles per period (array.extend is cheaper per value than numpy item writes:
+    # it counts at several hundred times real time); columns are cut out once at the end
+    rec = array("d")
+    ext = rec.extend
+    no_w = (math.nan,) * 4
     force_law = hasattr(core.law, "force_demand_n")
     f_star = np.full(n, np.nan) if force_law else None
     commands = []
+    # without a delay each command acts from its own sample: the schedule's period is one segment, the
+    # held command, which is exactly plant.advance (CommandSchedule.segments, QuarterCarPlant.advance_segments)
+    direct = command_delay_s == 0.0
     t0 = time.perf_counter()
     report_every = max(1, n // 20)
     for k in range(n):
@@ -204,42 +217,40 @@ def run(scenario: Scenario, core_cfg: CoreConfig, period_s: float = CONTROL_PERI
             m = wire(m)
         r = core.step(period_s, m)
         tr = plant.truth()
-        cols["t"][k] = tr.t_s
-        cols["zs"][k] = tr.x[0]
-        cols["acc"][k] = tr.ddz_s_mps2
-        cols["zd"][k] = tr.z_def_m
-        cols["vd"][k] = tr.v_def_mps
-        cols["fd"][k] = tr.f_mr_n
-        cols["tyre"][k] = tr.tyre_load_n
-        cols["zr"][k] = tr.z_r_m
-        cols["cur"][k] = tr.current_applied_a
-        cols["dzs"][k] = tr.x[1]
-        theta_true[k] = tr.damper
-        theta[k] = r.theta
-        if r.W:
-            W[k] = r.W
+        x = tr.x
+        ext((tr.t_s, x[0], tr.ddz_s_mps2, tr.z_def_m, tr.v_def_mps, tr.f_mr_n, tr.tyre_load_n, tr.z_r_m,
+             tr.current_applied_a, x[1]))
+        ext(tr.damper)
+        ext(r.theta)
+        ext(r.W or no_w)
         if force_law:
             f_star[k] = core.law.force_demand_n
         i_cmd = r.current_a if wire is None else wire.command(r.current_a)
         commands.append(i_cmd)
-        t_k = plant.t_s
-        sched.push(t_k + command_delay_s, i_cmd)
-        segs, _ = sched.segments(t_k, period_s)
-        plant.advance_segments(period_s, segs)
+        if direct:
+            plant.advance(period_s, float(i_cmd))
+        else:
+            t_k = plant.t_s
+            sched.push(t_k + command_delay_s, i_cmd)
+            segs, _ = sched.segments(t_k, period_s)
+            plant.advance_segments(period_s, segs)
         if progress is not None and k % report_every == 0:
             progress(k / n)
     wall = time.perf_counter() - t0
-    s = Series(cols["t"], cols["zs"], cols["acc"], cols["zd"], cols["vd"], cols["fd"], cols["tyre"], cols["zr"],
-               cols["cur"], theta, W, f_star, theta_true, cols["dzs"])
+    a = np.frombuffer(rec, dtype=float).reshape(n, REC_COLS)
+    col = [np.ascontiguousarray(a[:, j]) for j in range(10)]
+    theta_true, theta, W = (np.ascontiguousarray(a[:, j:j + w]) for j, w in ((10, 3), (13, 3), (16, 4)))
+    del a
+    s = Series(*col[:9], theta, W, f_star, theta_true, col[9])
     return SimResult(scenario, core_cfg.controller, s, metrics(s, params, Lambda=core_cfg.adaptive.Lambda),
-                     commands, wall, n)
+                     commands, wall, n, twin.backend_of(core), twin.backend_of(plant))
 
 
 def format_summary(res: SimResult) -> str:
     m = res.metrics
     sc = res.scenario
     lines = [f"scenario {sc.name} ({sc.description}), controller {res.controller}, {sc.duration_s:g} s "
-             f"simulated in {res.wall_s:.2f} s ({res.realtime_factor:.1f}x real time)"]
+             f"simulated in {res.wall_s:.2f} s ({res.realtime_factor:.1f}x real time, backend {res.backend})"]
     if sc.plant != "bench":
         lines += [
             f"  peak |z_s|            {m['peak_body_displacement_m']:.4f} m  (RMS {m['rms_body_displacement_m']:.4f} m)",
@@ -288,6 +299,9 @@ def build_parser() -> argparse.ArgumentParser:
                    "run.command_delay_ms gives the same run)")
     p.add_argument("--commands-out", default=None, metavar="FILE", help="write the command sequence as JSON")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    p.add_argument("--backend", choices=twin.BACKENDS, default=None, help="hot path: the pure-Python reference "
+                   "or its compiled twin, same results bit for bit (default: compiled when built, else python; "
+                   f"environment {twin.ENV_VAR}); baseline force laws are pure Python on either")
     cli.add_common_options(p, live=False)   # --config/--set/--print-config over the controller's schema (mrd-controller's)
     return p
 
@@ -326,7 +340,13 @@ def main(argv: list[str] | None = None) -> int:
         from mrd.wire.codec import Codec
         from mrd.wire.quantize import SensorWire
         wire = SensorWire(Codec())
-    res = run(sc, core_cfg, wire=wire, progress=progress, command_delay_s=args.command_delay_ms * 1e-3)
+    try:
+        backend = twin.select(args.backend, sys.stderr)
+    except twin.BackendError as exc:
+        print(f"mrd-sim: error: {exc}", file=sys.stderr)
+        return 2
+    res = run(sc, core_cfg, wire=wire, progress=progress, command_delay_s=args.command_delay_ms * 1e-3,
+              backend=backend)
     if args.commands_out:
         with open(args.commands_out, "w") as f:
             json.dump(res.commands, f)
@@ -335,7 +355,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         out = dict(res.metrics, scenario=sc.name, controller=res.controller, duration_s=sc.duration_s,
                    command_delay_ms=args.command_delay_ms,
-                   realtime_factor=round(res.realtime_factor, 2))
+                   realtime_factor=round(res.realtime_factor, 2), backend=res.backend,
+                   plant_backend=res.plant_backend)
         print(json.dumps(out))
     else:
         print(format_summary(res))
