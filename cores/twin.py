@@ -70,10 +70,12 @@ def default_backend() -> str:
 
 
 def select(requested: str | None = None, stderr=None) -> str:
-    """The backend to use for a request (None: the default). An explicit `compiled` without the built
+    """The backend to use for a request (None or "auto": the default). An explicit `compiled` without the built
     extension is a BackendError; the default falls back to `python` and writes `fallback_notice()` to
     `stderr` once per process."""
     global _noticed
+    if requested == "auto":             # the daemons' core.backend default
+        requested = None
     if requested is not None:
         requested = str(requested).strip().lower()
         if requested not in BACKENDS:

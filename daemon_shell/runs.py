@@ -135,6 +135,9 @@ def daemon_params(log_name: str, fifo_priority: int) -> list[Param]:
               "the loop"),
         Param("realtime.switch_interval_us", float, 100.0, "us", "sys.setswitchinterval: the longest a thread waking "
               "from recv() waits for the GIL the log writer thread holds", min=5.0, max=5000.0),
+        Param("core.backend", str, "auto", "", "hot path: auto (the compiled twin when built, else pure Python, said "
+              "once on stderr), compiled (an error when not built) or python (the reference); the same bits either "
+              "way (cores/twin.py, docs/backend.md); --backend sets it", choices=("auto", "compiled", "python")),
         *live_params(),
     ]
 
@@ -145,4 +148,12 @@ def daemon_checks() -> list[Check]:
         if v != 0 and v < MIN_ROTATE_MINUTES:
             return f"is too short: use 0 (only on SIGHUP) or at least {MIN_ROTATE_MINUTES} minutes"
         return None
-    return [Check(("log.rotate_minutes",), rotate)]
+
+    def backend(v):
+        from cores import twin
+
+        if v == "compiled" and not twin.compiled_available():
+            return (f"is compiled but the compiled twin is not built ({twin.IMPORT_ERROR}): install gcc and "
+                    "python3-dev and reinstall (make venv), or use auto or python")
+        return None
+    return [Check(("log.rotate_minutes",), rotate), Check(("core.backend",), backend)]

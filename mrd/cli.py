@@ -41,6 +41,7 @@ from mrd.errors import (  # noqa: F401 - re-exported: every script uses cli.EXIT
 )
 
 LOG_LEVELS = ("debug", "info", "warning", "error")
+BACKENDS = ("python", "compiled")         # --backend: cores.twin.BACKENDS (the library does not import cores)
 
 
 def call_cli(
@@ -123,7 +124,8 @@ class ArgumentParser(argparse.ArgumentParser):
         self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
-def add_common_options(parser: argparse.ArgumentParser, live: bool = True) -> argparse.ArgumentParser:
+def add_common_options(parser: argparse.ArgumentParser, live: bool = True,
+                       backend: bool = False) -> argparse.ArgumentParser:
     """Add the options every daemon and tool shares; returns ``parser``.
 
     --config FILE          TOML configuration (args.config: Path | None)
@@ -132,6 +134,7 @@ def add_common_options(parser: argparse.ArgumentParser, live: bool = True) -> ar
     --log-level LEVEL      debug|info|warning|error (args.log_level: str | None, None = not given)
     --live-port PORT       the daemons' live view (Foxglove WebSocket; same as --set live.port=PORT);
                            only with ``live=True`` (the default; tools without a live view pass False)
+    --backend python|compiled  the hot path's backend (same as --set core.backend=...); only with ``backend=True``
     """
     g = parser.add_argument_group("configuration")
     g.add_argument("--config", metavar="FILE", type=Path, default=None,
@@ -147,6 +150,10 @@ def add_common_options(parser: argparse.ArgumentParser, live: bool = True) -> ar
         g.add_argument("--live-port", metavar="PORT", type=int, default=None,
                        help="serve the live view to Foxglove on ws://<live.host>:PORT (same as --set live.port=PORT; "
                             "0: off, the default)")
+    if backend:
+        g.add_argument("--backend", choices=BACKENDS, default=None,
+                       help="hot path: the pure-Python reference or its compiled twin, the same results bit for bit "
+                            "(same as --set core.backend=...; default: core.backend, auto: compiled when built)")
     return parser
 
 
@@ -162,6 +169,8 @@ def load_config(
     overrides = list(args.overrides)
     if getattr(args, "live_port", None) is not None:   # --live-port PORT is --set live.port=PORT, given last
         overrides.append(f"live.port={args.live_port}")
+    if getattr(args, "backend", None) is not None:      # --backend X is --set core.backend=X, given last
+        overrides.append(f"core.backend={args.backend}")
     return schema.load(args.config, overrides, os.environ if env is None else env)
 
 

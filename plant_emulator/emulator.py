@@ -25,6 +25,7 @@ from __future__ import annotations
 import gc
 import heapq
 import logging
+import sys
 import time
 
 
@@ -39,6 +40,7 @@ from mrd.wire.frames import Command, StatusFrame
 from mrd.wire.quantize import SensorWire
 from mrd.wire.bus import BUS_GONE_ERRNOS
 from mrd.wire.traffic import OwnFrameFilter, TxStats, recv_foreign, send_frame
+from cores import twin
 from cores.actuation import CommandSchedule
 from cores.faults import FaultInjector
 from cores.scenarios import BUILTIN
@@ -77,7 +79,7 @@ class PlantEmulator:
                  clock=time.monotonic_ns, reopen_bus=None, keep_commands: bool = True):
 
         self.cfg, self.scenario, self.bus, self.codec = cfg, scenario, bus, codec
-        self.plant = scenario.make_plant()
+        self.plant = twin.compile_plant(scenario.make_plant(), twin.select(cfg["core.backend"], sys.stderr))
         self.wire = SensorWire(codec)
         self.faults = FaultInjector(scenario.faults, self.wire.limits, enabled=cfg["scenario.faults"])
         self.decoder = codec.command_decoder(max_counter_delta=14)

@@ -24,7 +24,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--summary-json", default=None, help="write the exit summary (timing, faults) as JSON here")
     p.add_argument("--commands-out", default=None, help="write the applied command of every period as JSON here")
     p.add_argument("--progress", action="store_true", help="progress on stderr")
-    cli.add_common_options(p)
+    cli.add_common_options(p, backend=True)
     return p
 
 

@@ -36,6 +36,7 @@ from __future__ import annotations
 import gc
 import logging
 import math
+import sys
 import time
 import traceback
 from dataclasses import dataclass
@@ -52,7 +53,8 @@ from mrd.wire.traffic import OwnFrameFilter, TxStats, send_frame
 from mrd.wire.frames import Reason, Sample
 from service.config import core_config
 from cores.control_law import FAULT_NO_AUTHORITY, FAULT_NONFINITE_ESTIMATE, FAULT_NONFINITE_INPUT
-from cores.controller import ControllerCore, SampleClock
+from cores import twin
+from cores.controller import SampleClock
 from service.status import StatusReports
 from cores.plausibility import RateCheck, RejectionDigest, StuckDetector
 
@@ -126,7 +128,7 @@ class ControllerDaemon(StatusReports):
         self.bus = bus
         self.bus_name = bus_name
         self.codec = codec
-        self.core = ControllerCore(core_config(cfg))
+        self.core = twin.make_core(core_config(cfg), twin.select(cfg["core.backend"], sys.stderr))
         self.law_name = cfg["controller.law"]
         self.assembler = codec.sample_assembler(cfg["safety.max_counter_delta"])
         self.own = OwnFrameFilter((codec.CURRENT_COMMAND_ID, codec.CONTROLLER_STATUS_ID))

@@ -24,7 +24,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--log-dir", default=None, help="folder for controller.mcap (overrides log.folder/log.run_id)")
     p.add_argument("--max-samples", type=int, default=None, help="stop after this many samples (tests)")
     p.add_argument("--summary-json", default=None, help="write the exit summary as JSON to this file")
-    cli.add_common_options(p)
+    cli.add_common_options(p, backend=True)
     return p
 
 

@@ -130,10 +130,24 @@ def _excitation_off_by_1e9(mp):   # the control law's excitation (slowest rate o
 
 @pytest.mark.parametrize("alter", [_scale_c2, _drop_ln2_lo, _excitation_off_by_1e9])
 def test_a_deliberately_altered_core_fails_the_golden(monkeypatch, alter):
-    """The golden test is sensitive: one changed constant in the core's arithmetic is a mismatch."""
+    """The golden test is sensitive: one changed constant in the core's arithmetic is a mismatch. The
+    reference (pure-Python) core is the one altered; the compiled twin equals it bit for bit
+    (tests/test_twin.py), so it is as sensitive."""
     alter(monkeypatch)
-    rc, _, err = run_cli([str(GOLDEN_DIR / "bump_lockstep.mcap")])
+    rc, _, err = run_cli([str(GOLDEN_DIR / "bump_lockstep.mcap"), "--backend", "python"])
     assert rc == 1 and "MISMATCH" in err, err
+
+
+@pytest.mark.parametrize("backend", ["python", "compiled"])
+def test_golden_log_replays_on_both_backends(backend):
+    """Issue 17: the golden replays bit for bit on the reference and on the compiled twin."""
+    from cores import twin
+
+    if backend == "compiled" and not twin.compiled_available():
+        pytest.skip(f"the compiled twin is not built ({twin.IMPORT_ERROR})")
+    rc, out, err = run_cli([str(GOLDEN_DIR / "bump_lockstep.mcap"), "--backend", backend])
+    assert rc == 0, err
+    assert "all 251 steps match" in out and f"backend {backend}" in out, out
 
 
 def test_fresh_lockstep_run_replays_bit_for_bit(fresh_run):

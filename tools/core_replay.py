@@ -3,6 +3,7 @@ fresh `ControllerCore`, each step compared with its logged record, or a what-if 
 from __future__ import annotations
 
 import collections
+import sys
 import json
 import math
 import time
@@ -95,6 +96,7 @@ class ReplayResult:
     overrides: list[str] = field(default_factory=list)
     whatif: WhatIfStats | None = None
     out_path: str | None = None
+    backend: str = "python"             # the replaying core's (cores.twin; baselines: python on either)
 
     @property
     def matched(self) -> bool:
@@ -113,7 +115,7 @@ class ReplayResult:
              "differing_steps": self.differing_steps, "field_counts": self.field_counts,
              "truncated": self.truncated, "truncation_error": self.truncation_error, "gap": self.gap,
              "elapsed_s": self.elapsed_s, "steps_per_s": self.steps_per_s, "realtime_factor": self.realtime_factor,
-             "overrides": self.overrides, "out_path": self.out_path}
+             "overrides": self.overrides, "out_path": self.out_path, "backend": self.backend}
         if self.first is not None:
             d["first_divergence"] = {"step": self.first.step, "counter": self.first.counter,
                                      "fields": [[x.path, x.logged, x.replayed] for x in self.first.diffs]}
@@ -144,15 +146,23 @@ def load_logged_config(data: bytes, path: Path, overrides: list[str]):
         d = json.loads(data)
     except ValueError as e:
         raise cli.InputError(f"{path}: the config.json attachment is not JSON ({e})") from None
-    cfg = SCHEMA.load_dict(migrate_logged_config(d), origin=f"config.json of {path.name}")
+    d = migrate_logged_config(d)
+    if isinstance(d.get("core"), dict):
+        # the recording process's backend is not the replaying one's (--backend; the same bits either way)
+        d["core"].pop("backend", None)
+        if not d["core"]:
+            del d["core"]
+    cfg = SCHEMA.load_dict(d, origin=f"config.json of {path.name}")
     eff = cfg.with_overrides(overrides) if overrides else cfg
     return cfg, eff
 
 
 def replay(path: str | Path, overrides: Iterable[str] = (), comparator: Comparator | None = None,
            context: int = 3, out_path: str | Path | None = None,
-           progress: Callable[[int, int | None, float], None] | None = None) -> ReplayResult:
+           progress: Callable[[int, int | None, float], None] | None = None,
+           backend: str | None = None) -> ReplayResult:
     """Replay the controller log `path`; see the module docstring. Raises cli.UserError for unusable input.
+    `backend` (`cores.twin`): python, compiled or None (the default: compiled when built).
 
     With `overrides` (KEY=VALUE strings) it is a what-if run: no divergence is recorded; when
     `out_path` is given the replayed steps go to a new MCAP there.
@@ -162,14 +172,18 @@ def replay(path: str | Path, overrides: Iterable[str] = (), comparator: Comparat
     from mrd.log.format import LogError
     from mrd.log.reader import LogReadReport, iter_messages
     from service.config import core_config
-    from cores.controller import ControllerCore
+    from cores import twin
     from service.daemon import step_record
 
     path = Path(path)
     overrides = list(overrides)
     whatif = bool(overrides)
     comparator = comparator or Comparator()
-    res = ReplayResult(str(path), overrides=overrides)
+    try:
+        backend = twin.select(backend, sys.stderr)
+    except twin.BackendError as e:
+        raise cli.UsageError(str(e)) from None
+    res = ReplayResult(str(path), overrides=overrides, backend=backend)
     rep = LogReadReport()
     attachments: list[Any] = []
     metadata: dict[str, dict] = {}
@@ -214,7 +228,7 @@ def replay(path: str | Path, overrides: Iterable[str] = (), comparator: Comparat
                                          "mrd-controller (or the attachment was lost); cannot rebuild the controller")
                 cfg, eff = load_logged_config(bytes(cfg_att[-1].data), path, overrides)
                 try:
-                    core = ControllerCore(core_config(eff))
+                    core = twin.make_core(core_config(eff), backend)
                 except ValueError as e:
                     raise cli.UsageError(f"configuration: {e}") from None
                 law = eff["controller.law"]

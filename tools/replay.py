@@ -80,6 +80,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "original timing: /can/tx of a plant log, /can/rx of a controller log")
     b.add_argument("--speed", type=float, default=1.0, help="playback speed factor (default 1: as recorded)")
     b.add_argument("--topic", default=None, choices=("/can/tx", "/can/rx"), help="frames to play (default: by log kind)")
+    p.add_argument("--backend", choices=("python", "compiled"), default=None,
+                   help="the replaying core (with --daemon: the daemon's core.backend): the pure-Python reference or "
+                        "its compiled twin, the same bits (default: compiled when built; environment MRD_BACKEND); "
+                        "the log's own core.backend is not used")
     o = p.add_argument_group("output")
     o.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                    help="progress on stderr (default: when stderr is a terminal)")
@@ -150,13 +154,14 @@ def _main(argv: list[str]) -> int:
     elif args.out is not None:
         raise cli.UsageError("--out is for what-if runs: add --set KEY=VALUE")
     res = replay(args.log, args.overrides, comparator, max(args.context, 0), out_path,
-                 progress=_progress_printer("steps") if show_progress else None)
+                 progress=_progress_printer("steps") if show_progress else None, backend=args.backend)
     if show_progress:
         print(file=sys.stderr)
     if args.summary_json:
         args.summary_json.write_text(json.dumps(res.as_dict(), indent=2, default=str))
 
-    speed = (f"{res.elapsed_s:.3f} s, {res.steps_per_s:,.0f} steps/s, {res.realtime_factor:,.0f}x real time")
+    speed = (f"{res.elapsed_s:.3f} s, {res.steps_per_s:,.0f} steps/s, {res.realtime_factor:,.0f}x real time, "
+             f"backend {res.backend}")
     if res.truncated:
         print(f"{PROG}: warning: {args.log} is truncated or damaged ({res.truncation_error}); replayed and compared only its "
               f"{res.steps} readable steps", file=sys.stderr)
@@ -200,7 +205,8 @@ def _main_daemon(args, out, show_progress: bool) -> int:
         raise cli.UsageError("--daemon compares a log with itself; what-if runs (--set, --out) use the core replay")
     if args.tolerance or args.rtol:
         raise cli.UsageError("--daemon compares bit for bit; --tolerance/--rtol are for the core replay")
-    res = daemon_replay(args.log, progress=_progress_printer("frames") if show_progress else None)
+    backend = [f"core.backend={args.backend}"] if args.backend else []
+    res = daemon_replay(args.log, backend, progress=_progress_printer("frames") if show_progress else None)
     if show_progress:
         print(file=sys.stderr)
     if args.summary_json:

@@ -341,7 +341,8 @@ def main(argv: list[str] | None = None) -> int:
         from mrd.wire.quantize import SensorWire
         wire = SensorWire(Codec())
     try:
-        backend = twin.select(args.backend, sys.stderr)
+        # --backend, else the configuration's core.backend (auto: compiled when built)
+        backend = twin.select(args.backend or cfg["core.backend"], sys.stderr)
     except twin.BackendError as exc:
         print(f"mrd-sim: error: {exc}", file=sys.stderr)
         return 2
