@@ -1464,6 +1464,11 @@ PyMODINIT_FUNC PyInit__twin(void)
     Py_INCREF(&PlantType);
     if (PyModule_AddObject(m, "Core", (PyObject *)&CoreType) < 0 || PyModule_AddObject(m, "Plant", (PyObject *)&PlantType) < 0)
         return NULL;
+#ifdef TWIN_SOURCE_SHA256
+    PyModule_AddStringConstant(m, "SOURCE_SHA256", TWIN_SOURCE_SHA256);
+#else
+    PyModule_AddStringConstant(m, "SOURCE_SHA256", "");
+#endif
     PyModule_AddIntConstant(m, "LAW_PAPER", LAW_PAPER);
     PyModule_AddIntConstant(m, "LAW_PASSIVE", LAW_PASSIVE);
     PyModule_AddIntConstant(m, "LAW_SKYHOOK", LAW_SKYHOOK);

@@ -20,7 +20,9 @@ default (CI runs the bit-identity tests once per backend with it); an explicit r
 """
 from __future__ import annotations
 
+import hashlib
 import os
+from pathlib import Path
 
 from cores import detmath
 from cores.control_law import AdaptiveLaw, PassiveLaw, SkyhookLaw
@@ -32,14 +34,23 @@ BACKENDS = ("python", "compiled")
 ENV_VAR = "MRD_BACKEND"
 COMPILED_CONTROLLERS = ("adaptive", "adaptive-ce", "frozen", "gradient", "passive", "skyhook")
 
-try:
-    from cores import _twin
-except ImportError as _exc:          # not built (no compiler at install time), or a broken build
-    _twin = None
-    IMPORT_ERROR = f"{type(_exc).__name__}: {_exc}"
-else:
-    IMPORT_ERROR = None
-    _twin.set_types(StepResult, Measurement, Truth, detmath)
+
+
+def _load_twin():
+    """(module, None) or (None, why not). A build from another version of cores/_twin.c than the one
+    beside it (an editable install whose C source changed since `make venv`) is not used."""
+    try:
+        from cores import _twin as mod
+    except ImportError as exc:        # not built (no compiler at install time), or a broken build
+        return None, f"{type(exc).__name__}: {exc}"
+    src = Path(__file__).with_name("_twin.c")
+    if src.is_file() and hashlib.sha256(src.read_bytes()).hexdigest() != mod.SOURCE_SHA256:
+        return None, "stale build: cores/_twin.c changed since it was compiled; run make venv"
+    mod.set_types(StepResult, Measurement, Truth, detmath)
+    return mod, None
+
+
+_twin, IMPORT_ERROR = _load_twin()
 
 
 class BackendError(ValueError):

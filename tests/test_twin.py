@@ -457,3 +457,16 @@ def test_built_with_the_bit_exact_flags():
     src = (ROOT / "setup.py").read_text()
     assert '"-fno-fast-math"' in src and '"-ffp-contract=off"' in src and "optional=True" in src
     assert "ffast-math\"" not in src.replace('"-fno-fast-math"', "")
+
+
+def test_a_build_older_than_its_source_is_not_used(monkeypatch, tmp_path):
+    """An editable install whose cores/_twin.c changed since it was compiled falls back (with the reason)
+    instead of running old arithmetic: the build carries its source's hash."""
+    src = (ROOT / "cores" / "_twin.c").read_bytes()
+    (tmp_path / "_twin.c").write_bytes(src)
+    monkeypatch.setattr(twin, "__file__", str(tmp_path / "twin.py"))
+    mod, why = twin._load_twin()
+    assert mod is not None and why is None
+    (tmp_path / "_twin.c").write_bytes(src + b"\n/* edited */\n")
+    mod, why = twin._load_twin()
+    assert mod is None and "stale build" in why and "make venv" in why
