@@ -1,0 +1,228 @@
+"""The compiled twin against the pure-Python reference (issue 17), in the same run. Prints figures, asserts nothing.
+
+    .venv/bin/python bench/bench_twin.py [--steps 5000] [--replay-seconds 60] [--rig-seconds 20] [--no-rig]
+
+1. controller core step (`core.step(dt, sample)`) on recorded iso-c samples, per call, median / p99 in us,
+   for every controller the twin covers; target: median <= 3 us;
+2. the plant's period (`plant.advance(1 ms, I)`: RK4, 1 sub-step) on iso-c with the datasheet actuator
+   lags and on the bump with the ideal actuator; target: median <= 2 us;
+3. mrd-sim's real-time factor: `tools.sim.run`, the loop whose speed `mrd-sim --json` reports as
+   realtime_factor (plant, core, per-period records), best of 3, adaptive controller; target >= 300x;
+4. mrd-replay of a 60 s lockstep log (iso-c, plant emulator + controller daemon over python-can's virtual
+   bus, as tests/golden/regenerate.py makes them): wall time of `tools.replay.replay`, MCAP reading and
+   JSON parsing included, best of 2; target >= 50x; with the cost per step split into reading, core and
+   record + compare;
+5. the realtime controller daemon's compute p99 (the core's step as the daemon times it, its
+   controller-summary.json) in a `mrd-rig` realtime run (iso-c, udp_multicast in a private namespace,
+   or vcan0), per backend; target <= 20 us.
+Each figure is printed for both backends with the speed-up; a target line says met or MISSED with the
+figure. The machine is a shared 2-core VM: figures swing run to run, compare within one run.
+"""
+from __future__ import annotations
+
+import argparse
+import gc
+import json
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tests" / "golden"))
+
+from _env import print_header  # noqa: E402  (bench/ is on sys.path when a script runs)
+
+from cores import twin  # noqa: E402
+from cores.controller import CoreConfig  # noqa: E402
+from cores.scenarios import load_scenario  # noqa: E402
+
+BACKENDS = ("python", "compiled")
+
+
+def pct(xs, q):
+    xs = sorted(xs)
+    return xs[min(len(xs) - 1, int(q * len(xs)))]
+
+
+def target(label: str, value: float, limit: float, unit: str, higher_is_better: bool = False) -> None:
+    ok = value >= limit if higher_is_better else value <= limit
+    op = ">=" if higher_is_better else "<="
+    print(f"  target {label} {op} {limit:g}{unit}: {'met' if ok else 'MISSED'} ({value:.3g}{unit}, compiled)")
+
+
+def timed_calls(fn, args_list) -> list[int]:
+    ns = []
+    clock = time.perf_counter_ns
+    for a in args_list:
+        t = clock()
+        fn(*a)
+        ns.append(clock() - t)
+    return ns
+
+
+def bench_step(steps: int) -> None:
+    plant = load_scenario("iso-c").make_plant()
+    samples = []
+    for _ in range(steps):
+        samples.append(plant.measure())
+        plant.advance(1e-3, 1.0)
+    print(f"1. controller core step over {steps} iso-c samples (us)   python median / p99    compiled median / p99   speed-up")
+    best = None
+    gc.disable()
+    try:
+        for name in twin.COMPILED_CONTROLLERS:
+            row = {}
+            for be in BACKENDS:
+                core = twin.make_core(CoreConfig(controller=name), be)
+                ns = timed_calls(core.step, [(1e-3, m) for m in samples])
+                row[be] = (statistics.median(ns) / 1e3, pct(ns, 0.99) / 1e3)
+            sp = row["python"][0] / row["compiled"][0]
+            print(f"   {name:<14}                       {row['python'][0]:7.2f} / {row['python'][1]:6.2f}"
+                  f"        {row['compiled'][0]:7.2f} / {row['compiled'][1]:6.2f}   {sp:6.1f}x")
+            if name == "adaptive":
+                best = row["compiled"][0]
+    finally:
+        gc.enable()
+    target("controller step median (adaptive)", best, 3.0, " us")
+
+
+def bench_plant(periods: int) -> None:
+    print(f"2. plant period, {periods} periods of 1 ms (us)           python median / p99    compiled median / p99   speed-up")
+    fig = None
+    gc.disable()
+    try:
+        for scn, label in (("iso-c", "iso-c, datasheet lags"), ("bump", "bump, ideal actuator")):
+            row = {}
+            for be in BACKENDS:
+                plant = twin.compile_plant(load_scenario(scn).make_plant(), be)
+                ns = timed_calls(plant.advance, [(1e-3, 0.3 + 0.5 * (k % 3)) for k in range(periods)])
+                row[be] = (statistics.median(ns) / 1e3, pct(ns, 0.99) / 1e3)
+            sp = row["python"][0] / row["compiled"][0]
+            print(f"   {label:<24}             {row['python'][0]:7.2f} / {row['python'][1]:6.2f}"
+                  f"        {row['compiled'][0]:7.2f} / {row['compiled'][1]:6.2f}   {sp:6.1f}x")
+            fig = row["compiled"][0] if fig is None else max(fig, row["compiled"][0])
+    finally:
+        gc.enable()
+    target("plant period median (worse of the two)", fig, 2.0, " us")
+
+
+def bench_sim(repeat: int) -> None:
+    from tools.sim import run
+
+    print(f"3. mrd-sim real-time factor (tools.sim.run, adaptive, best of {repeat})     python      compiled   speed-up")
+    worst = None
+    for scn in ("bump", "iso-c", "drift"):
+        sc = load_scenario(scn)
+        row = {}
+        for be in BACKENDS:
+            row[be] = max(run(sc, CoreConfig(), backend=be).realtime_factor for _ in range(repeat))
+        print(f"   {scn:<6} ({sc.duration_s:4.0f} s simulated)                         {row['python']:7.1f}x   "
+              f"{row['compiled']:7.1f}x   {row['compiled'] / row['python']:6.1f}x")
+        worst = row["compiled"] if worst is None else min(worst, row["compiled"])
+    target("mrd-sim real-time factor (worst scenario)", worst, 300.0, "x", higher_is_better=True)
+
+
+def bench_replay(seconds: float, repeat: int) -> None:
+    from regenerate import lockstep_run
+
+    from mrd import mcaplog
+    from mrd.mcaplog import LogReadReport, iter_messages
+    from service.config import SCHEMA, core_config
+    from service.daemon import step_record
+    from tools import replay as rp
+
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        ctrl, _, cmds = lockstep_run(tmp, seconds, "iso-c", plant_log=False)
+        n = len(cmds)
+        print(f"4. mrd-replay of a {seconds:g} s lockstep log (iso-c, {n} steps, {ctrl.stat().st_size / 1e6:.1f} MB; "
+              f"made in {time.perf_counter() - t0:.0f} s), best of {repeat}")
+        rtf = {}
+        for be in BACKENDS:
+            best = None
+            for _ in range(repeat):
+                t = time.perf_counter()
+                r = rp.replay(ctrl, backend=be)
+                w = time.perf_counter() - t
+                assert r.matched and r.steps == n, f"the fresh log does not replay on {be}: run the tests"
+                best = w if best is None else min(best, w)
+            rtf[be] = n * 1e-3 / best
+            print(f"   {be:<9} {best:6.2f} s wall = {rtf[be]:6.1f}x real time ({n / best:,.0f} steps/s), all {n} steps "
+                  "match bit for bit")
+        print(f"   speed-up {rtf['compiled'] / rtf['python']:.2f}x")
+        # where a compiled replay's time goes (per step)
+        t = time.perf_counter()
+        msgs = list(iter_messages(ctrl, (rp.SAMPLE_TOPIC, rp.STEP_TOPIC)))
+        t_read = time.perf_counter() - t
+        t = time.perf_counter()
+        sum(1 for _ in mcaplog._records(ctrl, LogReadReport()))
+        t_rec = time.perf_counter() - t
+        samples = [rp.sample_from_dict(m.data) for m in msgs if m.topic == rp.SAMPLE_TOPIC]
+        logged = [m.data for m in msgs if m.topic == rp.STEP_TOPIC]
+        cfg = core_config(SCHEMA.defaults())
+        us = lambda x: x / n * 1e6  # noqa: E731
+        parts = []
+        for be in BACKENDS:
+            core = twin.make_core(cfg, be)
+            t = time.perf_counter()
+            results = [core.step(1e-3, s) for s in samples]
+            parts.append(f"core {be} {us(time.perf_counter() - t):.1f} us")
+        comp = rp.Comparator()
+        t = time.perf_counter()
+        for i, (s, res_, lg) in enumerate(zip(samples, results, logged)):
+            comp.diff(lg, step_record(i, s, res_, "adaptive"))
+        t_cmp = time.perf_counter() - t
+        print(f"   per step: read {us(t_read):.1f} us (MCAP records {us(t_rec):.1f} us, the rest JSON of 2 messages), "
+              f"{', '.join(parts)}, record + compare {us(t_cmp):.1f} us")
+        print(f"   without the core, reading + record + compare bound replay at "
+              f"{n * 1e-3 / (t_read + t_cmp):.0f}x real time")
+    target("replay real-time factor, 60 s log", rtf["compiled"], 50.0, "x", higher_is_better=True)
+
+
+def bench_rig(seconds: float) -> None:
+    print(f"5. realtime controller daemon, compute time of the core's step (us; mrd-rig realtime, iso-c, {seconds:g} s, "
+          "logging on)")
+    logs = Path(tempfile.mkdtemp(prefix="mrd-bench-twin-"))
+    p99 = {}
+    for be in BACKENDS:
+        cmd = [sys.executable, "-m", "tools.rig", "--logs", str(logs), "--run-id", be, "--json", "--no-report",
+               "--scenario", "iso-c", "--duration", str(seconds), "--controllers", "adaptive",
+               "--set-controller", f"core.backend={be}"]
+        p = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
+        f = logs / be / "adaptive" / "controller-summary.json"
+        if p.returncode != 0 or not f.exists():
+            print(f"   {be}: mrd-rig failed (exit {p.returncode}): {p.stderr.strip().splitlines()[-1:]}")
+            continue
+        c = json.loads(f.read_text())["compute_us"]
+        p99[be] = c.get("p99_us")
+        print(f"   {be:<9} p50 {c.get('p50_us')}  p99 {c.get('p99_us')}  p99.9 {c.get('p999_us')}  max {c.get('max_us')}"
+              f"  ({c.get('count')} steps)")
+    if "compiled" in p99 and p99["compiled"] is not None:
+        target("daemon compute p99", float(p99["compiled"]), 20.0, " us")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--steps", type=int, default=5000, help="samples for the step and plant figures")
+    ap.add_argument("--replay-seconds", type=float, default=60.0)
+    ap.add_argument("--rig-seconds", type=float, default=20.0)
+    ap.add_argument("--no-rig", action="store_true", help="skip the realtime daemon run (5.)")
+    args = ap.parse_args()
+    print_header("bench_twin: compiled twin against the pure-Python reference")
+    if not twin.compiled_available():
+        print(f"the compiled twin is not built ({twin.IMPORT_ERROR}): nothing to compare")
+        return
+    bench_step(args.steps)
+    bench_plant(args.steps)
+    bench_sim(3)
+    bench_replay(args.replay_seconds, 2)
+    if not args.no_rig:
+        bench_rig(args.rig_seconds)
+
+
+if __name__ == "__main__":
+    main()
