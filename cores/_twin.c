@@ -1042,6 +1042,12 @@ typedef struct {
     double r_amp, r_freq, r_phase;            /* sine */
     double *z_tab, *dz_tab, table_dt, fade_in;  /* iso */
     long long N;
+    /* DamperDrift: (t_s, factor) points of y_I, c0, k0 (npts 0: no drift of that one), nominal values */
+    long substeps;
+    int drift;
+    double *dpts[3];
+    Py_ssize_t npts[3];
+    double base[3];
 } PlantObject;
 
 static inline void road_at(const PlantObject *p, double t, double *zr, double *dzr)
@@ -1168,10 +1174,32 @@ static void plant_span(PlantObject *p, double dt, double cmd, long substeps)
     p->t_s = t0 + dt;
 }
 
+/* DamperDrift.factor */
+static double drift_factor(const double *pts, Py_ssize_t n, double t)
+{
+    if (n == 0) return 1.0;
+    if (t <= pts[0]) return pts[1];
+    for (Py_ssize_t i = 0; i + 1 < n; i++) {
+        double t0 = pts[2 * i], f0 = pts[2 * i + 1], t1 = pts[2 * i + 2], f1 = pts[2 * i + 3];
+        if (t <= t1) return t1 > t0 ? f0 + (f1 - f0) * (t - t0) / (t1 - t0) : f1;
+    }
+    return pts[2 * n - 1];
+}
+
+/* QuarterCarPlant._end_period: the drifting parameters for the next period, at its start */
+static void plant_end_period(PlantObject *p)
+{
+    if (!p->drift) return;
+    p->yI = p->base[0] * drift_factor(p->dpts[0], p->npts[0], p->t_s);
+    p->c0 = p->base[1] * drift_factor(p->dpts[1], p->npts[1], p->t_s);
+    p->k0 = p->base[2] * drift_factor(p->dpts[2], p->npts[2], p->t_s);
+}
+
 static void Plant_dealloc(PlantObject *p)
 {
     PyMem_Free(p->z_tab);
     PyMem_Free(p->dz_tab);
+    for (int i = 0; i < 3; i++) PyMem_Free(p->dpts[i]);
     Py_TYPE(p)->tp_free((PyObject *)p);
 }
 
@@ -1252,6 +1280,56 @@ static int Plant_init(PlantObject *p, PyObject *args, PyObject *kw)
         PyErr_SetString(PyExc_ValueError, "unknown road kind");
         goto done;
     }
+    {
+        PyObject *sub = PyObject_GetAttrString(ref, "substeps");
+        if (sub == NULL) goto done;
+        p->substeps = PyLong_AsLong(sub);
+        Py_DECREF(sub);
+        if (p->substeps == -1 && PyErr_Occurred()) goto done;
+        if (p->substeps < 1) { PyErr_SetString(PyExc_ValueError, "substeps must be >= 1"); goto done; }
+    }
+    {
+        PyObject *drift = PyObject_GetAttrString(ref, "drift");
+        if (drift == NULL) goto done;
+        p->drift = drift != Py_None;
+        if (p->drift) {
+            static const char *names[3] = {"y_I", "c0", "k0"};
+            PyObject *pts = PyObject_GetAttrString(drift, "points");
+            PyObject *nominal = PyObject_GetAttrString(par, "damper");
+            int bad = pts == NULL || nominal == NULL || !PyDict_Check(pts)
+                      || get_double(nominal, "y_I", &p->base[0]) || get_double(nominal, "c0", &p->base[1])
+                      || get_double(nominal, "k0", &p->base[2]);
+            for (int i = 0; i < 3 && !bad; i++) {
+                PyMem_Free(p->dpts[i]);
+                p->dpts[i] = NULL;
+                p->npts[i] = 0;
+                PyObject *lst = PyDict_GetItemString(pts, names[i]);     /* borrowed */
+                if (lst == NULL || lst == Py_None) continue;
+                PyObject *seq = PySequence_Fast(lst, "drift points");
+                if (seq == NULL) { bad = 1; break; }
+                Py_ssize_t n = PySequence_Fast_GET_SIZE(seq);
+                p->dpts[i] = PyMem_Malloc(sizeof(double) * 2 * (n ? n : 1));
+                if (p->dpts[i] == NULL) { Py_DECREF(seq); PyErr_NoMemory(); bad = 1; break; }
+                for (Py_ssize_t j = 0; j < n && !bad; j++) {
+                    PyObject *pt = PySequence_Fast_GET_ITEM(seq, j);
+                    if (!PyTuple_Check(pt) || PyTuple_GET_SIZE(pt) != 2) {
+                        PyErr_SetString(PyExc_ValueError, "drift points must be (t_s, factor) tuples");
+                        bad = 1;
+                        break;
+                    }
+                    p->dpts[i][2 * j] = PyFloat_AsDouble(PyTuple_GET_ITEM(pt, 0));
+                    p->dpts[i][2 * j + 1] = PyFloat_AsDouble(PyTuple_GET_ITEM(pt, 1));
+                    if (PyErr_Occurred()) bad = 1;
+                }
+                p->npts[i] = n;
+                Py_DECREF(seq);
+            }
+            Py_XDECREF(pts);
+            Py_XDECREF(nominal);
+            if (bad) { Py_DECREF(drift); goto done; }
+        }
+        Py_DECREF(drift);
+    }
     ret = 0;
 done:
     Py_XDECREF(par); Py_XDECREF(dam); Py_XDECREF(road); Py_XDECREF(coil); Py_XDECREF(x);
@@ -1270,6 +1348,30 @@ static PyObject *Plant_span(PlantObject *p, PyObject *const *args, Py_ssize_t na
     if (n < 1) { PyErr_SetString(PyExc_ValueError, "substeps must be >= 1"); return NULL; }
     plant_span(p, dt, cmd, n);
     Py_RETURN_NONE;
+}
+
+/* advance(dt_s, current_cmd_a): QuarterCarPlant.advance (the period in the plant's sub-steps, then the drift) */
+static PyObject *Plant_advance(PlantObject *p, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (nargs != 2) { PyErr_SetString(PyExc_TypeError, "advance(dt_s, current_cmd_a)"); return NULL; }
+    double dt = PyFloat_AsDouble(args[0]);
+    if (dt == -1.0 && PyErr_Occurred()) return NULL;
+    double cmd = PyFloat_AsDouble(args[1]);
+    if (cmd == -1.0 && PyErr_Occurred()) return NULL;
+    plant_span(p, dt, cmd, p->substeps);
+    plant_end_period(p);
+    Py_RETURN_NONE;
+}
+
+static PyObject *Plant_end_period(PlantObject *p, PyObject *unused)
+{
+    plant_end_period(p);
+    Py_RETURN_NONE;
+}
+
+static PyObject *Plant_damper(PlantObject *p, PyObject *unused)
+{
+    return Py_BuildValue("(ddddd)", p->yI, p->c0, p->k0, p->c1, p->k1);
 }
 
 static inline void currents(const PlantObject *p, double *ic, double *iff)
@@ -1344,6 +1446,10 @@ static PyGetSetDef Plant_getset[] = {
 
 static PyMethodDef Plant_methods[] = {
     {"span", (PyCFunction)(void (*)(void))Plant_span, METH_FASTCALL, "span(dt_s, current_cmd_a, substeps)"},
+    {"advance", (PyCFunction)(void (*)(void))Plant_advance, METH_FASTCALL,
+     "advance(dt_s, current_cmd_a): span over the plant's sub-steps, then the drift's parameters at the new time"},
+    {"end_period", (PyCFunction)Plant_end_period, METH_NOARGS, "the drift's parameters at the plant time"},
+    {"damper", (PyCFunction)Plant_damper, METH_NOARGS, "(y_I, c0, k0, c1, k1) now"},
     {"measure", (PyCFunction)Plant_measure, METH_NOARGS, "noise-free Measurement"},
     {"truth", (PyCFunction)Plant_truth, METH_NOARGS, "Truth"},
     {"set_damper", (PyCFunction)Plant_set_damper, METH_O, "set_damper(DamperParams)"},

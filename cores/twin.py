@@ -28,6 +28,7 @@ from cores import detmath
 from cores.control_law import AdaptiveLaw, PassiveLaw, SkyhookLaw
 from cores.controller import ControllerCore, CoreConfig, StepResult
 from cores.plant import Measurement, QuarterCarPlant, Truth
+from mrd.params import DamperParams
 from cores.roads import BumpRoad, FlatRoad, IsoRoad, SineRoad
 
 BACKENDS = ("python", "compiled")
@@ -201,14 +202,16 @@ class CompiledQuarterCarPlant:
         if _twin is None or kind is None or type(ref) is not QuarterCarPlant:
             raise BackendError("no compiled twin for this plant or road")
         self.p, self.road, self.substeps = ref.p, ref.road, ref.substeps
-        self.noise, self.drift, self.damper = ref.noise, ref.drift, ref.damper
-        self._c = _twin.Plant(ref, getattr(_twin, kind))
+        self.noise, self.drift = ref.noise, ref.drift
+        self._c = _twin.Plant(ref, getattr(_twin, kind))      # the drift is evaluated in C too
         self.coil = _CoilView(self._c, ref.coil)
         self.truth = self._c.truth
+        self.advance = self._c.advance           # advance(dt_s, current_cmd_a): one C call
         if not self.noise.active:
             self.measure = self._c.measure
 
     x = property(lambda self: self._c.x)
+    damper = property(lambda self: DamperParams(*self._c.damper()))
     i_cmd_a = property(lambda self: self._c.i_cmd_a)
 
     @property
@@ -221,11 +224,6 @@ class CompiledQuarterCarPlant:
 
     def measure(self) -> Measurement:
         return self.noise.apply(self._c.measure())
-
-    def advance(self, dt_s: float, current_cmd_a: float) -> None:
-        self._c.span(dt_s, current_cmd_a, self.substeps)
-        if self.drift is not None:
-            self._end_period()
 
     def advance_segments(self, dt_s: float, segments) -> None:
         """As `QuarterCarPlant.advance_segments` (the same pieces, the same sub-step counts)."""
@@ -243,13 +241,7 @@ class CompiledQuarterCarPlant:
             if span > 0.0:
                 span_c(span, i_a, max(1, math.ceil(span / h_max - 1e-9)))
         self.t_s = t_end
-        if self.drift is not None:
-            self._end_period()
-
-    def _end_period(self) -> None:
-        d = self.drift.at(self.p.damper, self.t_s)
-        self.damper = d
-        self._c.set_damper(d)
+        self._c.end_period()
 
 
 def compile_plant(plant, backend: str = "python"):

@@ -345,7 +345,11 @@ def plant_runs(draw):
     coil, mr = draw(tau), draw(tau)
     x0 = tuple(draw(st.floats(-0.05, 0.05)) for _ in range(4))
     substeps = draw(st.integers(1, 4))
-    drift = DamperDrift({"y_I": [(0.0, 1.0), (0.05, 0.7)]}) if draw(st.booleans()) else None
+    drift = None
+    if draw(st.booleans()):
+        names = draw(st.lists(st.sampled_from(["y_I", "c0", "k0"]), min_size=1, max_size=3, unique=True))
+        drift = DamperDrift({k: sorted(draw(st.lists(st.tuples(st.floats(0.0, 0.06), st.floats(0.5, 1.5)),
+                                                     min_size=1, max_size=4))) for k in names})
     noise = SensorNoise(f_d_n=1.0, seed=draw(st.integers(0, 9))) if draw(st.booleans()) else None
     cmd = st.one_of(st.floats(-1.0, 3.0), st.sampled_from([math.nan, math.inf, -math.inf, 0.0, -0.0, 2.0]))
     seg = st.lists(st.tuples(st.floats(0.0, 0.999e-3), cmd), min_size=0, max_size=3).map(
