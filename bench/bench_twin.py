@@ -14,7 +14,7 @@
    record + compare;
 5. the realtime controller daemon's compute p99 (the core's step as the daemon times it, its
    controller-summary.json) in a `mrd-rig` realtime run (iso-c, udp_multicast in a private namespace,
-   or vcan0), per backend; target <= 20 us.
+   or vcan0), per backend, with logging on and off (the log writer thread shares the GIL); target <= 20 us.
 Each figure is printed for both backends with the speed-up; a target line says met or MISSED with the
 figure. The machine is a shared 2-core VM: figures swing run to run, compare within one run.
 """
@@ -135,9 +135,15 @@ def bench_replay(seconds: float, repeat: int) -> None:
     from service.daemon import step_record
     from tools import replay as rp
 
+    import logging
+
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
-        ctrl, _, cmds = lockstep_run(tmp, seconds, "iso-c", plant_log=False)
+        logging.disable(logging.WARNING)     # the in-process daemons' overrun warnings on a loaded machine
+        try:
+            ctrl, _, cmds = lockstep_run(tmp, seconds, "iso-c", plant_log=False)
+        finally:
+            logging.disable(logging.NOTSET)
         n = len(cmds)
         print(f"4. mrd-replay of a {seconds:g} s lockstep log (iso-c, {n} steps, {ctrl.stat().st_size / 1e6:.1f} MB; "
               f"made in {time.perf_counter() - t0:.0f} s), best of {repeat}")
@@ -154,7 +160,8 @@ def bench_replay(seconds: float, repeat: int) -> None:
             print(f"   {be:<9} {best:6.2f} s wall = {rtf[be]:6.1f}x real time ({n / best:,.0f} steps/s), all {n} steps "
                   "match bit for bit")
         print(f"   speed-up {rtf['compiled'] / rtf['python']:.2f}x")
-        # where a compiled replay's time goes (per step)
+        # where a replay's time goes (per step; collector off, as the lists below would otherwise trigger it)
+        gc.disable()
         t = time.perf_counter()
         msgs = list(iter_messages(ctrl, (rp.SAMPLE_TOPIC, rp.STEP_TOPIC)))
         t_read = time.perf_counter() - t
@@ -176,6 +183,7 @@ def bench_replay(seconds: float, repeat: int) -> None:
         for i, (s, res_, lg) in enumerate(zip(samples, results, logged)):
             comp.diff(lg, step_record(i, s, res_, "adaptive"))
         t_cmp = time.perf_counter() - t
+        gc.enable()
         print(f"   per step: read {us(t_read):.1f} us (MCAP records {us(t_rec):.1f} us, the rest JSON of 2 messages), "
               f"{', '.join(parts)}, record + compare {us(t_cmp):.1f} us")
         print(f"   without the core, reading + record + compare bound replay at "
@@ -184,25 +192,30 @@ def bench_replay(seconds: float, repeat: int) -> None:
 
 
 def bench_rig(seconds: float) -> None:
-    print(f"5. realtime controller daemon, compute time of the core's step (us; mrd-rig realtime, iso-c, {seconds:g} s, "
-          "logging on)")
+    print(f"5. realtime controller daemon, compute time of the core's step (us; mrd-rig realtime, iso-c, {seconds:g} s "
+          "each; the daemon's 1 us histogram bins)")
     logs = Path(tempfile.mkdtemp(prefix="mrd-bench-twin-"))
     p99 = {}
-    for be in BACKENDS:
-        cmd = [sys.executable, "-m", "tools.rig", "--logs", str(logs), "--run-id", be, "--json", "--no-report",
-               "--scenario", "iso-c", "--duration", str(seconds), "--controllers", "adaptive",
-               "--set-controller", f"core.backend={be}"]
-        p = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
-        f = logs / be / "adaptive" / "controller-summary.json"
-        if p.returncode != 0 or not f.exists():
-            print(f"   {be}: mrd-rig failed (exit {p.returncode}): {p.stderr.strip().splitlines()[-1:]}")
-            continue
-        c = json.loads(f.read_text())["compute_us"]
-        p99[be] = c.get("p99_us")
-        print(f"   {be:<9} p50 {c.get('p50_us')}  p99 {c.get('p99_us')}  p99.9 {c.get('p999_us')}  max {c.get('max_us')}"
-              f"  ({c.get('count')} steps)")
-    if "compiled" in p99 and p99["compiled"] is not None:
-        target("daemon compute p99", float(p99["compiled"]), 20.0, " us")
+    for log in ("on", "off"):
+        for be in BACKENDS:
+            rid = f"{be}-log{log}"
+            cmd = [sys.executable, "-m", "tools.rig", "--logs", str(logs), "--run-id", rid, "--json", "--no-report",
+                   "--scenario", "iso-c", "--duration", str(seconds), "--controllers", "adaptive",
+                   "--set-controller", f"core.backend={be}"]
+            if log == "off":
+                cmd += ["--set-controller", "log.enabled=false", "--set-plant", "log.enabled=false"]
+            p = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
+            f = logs / rid / "adaptive" / "controller-summary.json"
+            if p.returncode != 0 or not f.exists():
+                print(f"   {be}, logging {log}: mrd-rig failed (exit {p.returncode}): {p.stderr.strip().splitlines()[-1:]}")
+                continue
+            c = json.loads(f.read_text())["compute_us"]
+            p99[(be, log)] = c.get("p99_us")
+            print(f"   {be:<9} logging {log:<3}  p50 {c.get('p50_us')}  p99 {c.get('p99_us')}  p99.9 {c.get('p999_us')}  "
+                  f"max {c.get('max_us')}  ({c.get('count')} steps)")
+    for log in ("on", "off"):
+        if p99.get(("compiled", log)) is not None:
+            target(f"daemon compute p99, logging {log}", float(p99[("compiled", log)]), 20.0, " us")
 
 
 def main() -> None:
