@@ -474,3 +474,48 @@ def test_a_build_older_than_its_source_is_not_used(monkeypatch, tmp_path):
     (tmp_path / "_twin.c").write_bytes(src + b"\n/* edited */\n")
     mod, why = twin._load_twin()
     assert mod is None and "stale build" in why and "make venv" in why
+
+
+def test_daemons_run_lockstep_the_same_on_both_backends(tmp_path):
+    """The real daemons (plant emulator + controller in lockstep over a virtual bus, as the golden log is
+    made) with core.backend=python and =compiled: the same commands bit for bit, and each controller log
+    replays on the other backend."""
+    import importlib.util
+
+    from tools import replay as rp
+
+    spec = importlib.util.spec_from_file_location("golden_regenerate", ROOT / "tests" / "golden" / "regenerate.py")
+    regen = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(regen)
+    runs = {}
+    for be in ("python", "compiled"):
+        (tmp_path / be).mkdir()
+        runs[be] = regen.lockstep_run(tmp_path / be, 0.4, "iso-c", controller_overrides=[f"core.backend={be}"],
+                                      plant_log=False)
+    cp, cc = runs["python"][2], runs["compiled"][2]
+    assert len(cp) > 300 and struct.pack(f"{len(cp)}d", *cp) == struct.pack(f"{len(cc)}d", *cc)
+    for rec, other in (("python", "compiled"), ("compiled", "python")):
+        res = rp.replay(runs[rec][0], backend=other)
+        assert res.matched and res.steps == len(cp) and res.backend == other
+
+
+@pytest.mark.parametrize("setting, expected", [("auto", None), ("compiled", "compiled"), ("python", "python")])
+def test_the_daemons_take_core_backend(setting, expected):
+    import can
+
+    expected = expected or twin.default_backend()       # auto: compiled when built, unless MRD_BACKEND says
+
+    from mrd.wire.codec import Codec
+    from plant_emulator.emulator import SCHEMA as PS
+    from plant_emulator.emulator import PlantEmulator
+    from service.config import SCHEMA as CS
+    from service.daemon import ControllerDaemon
+
+    bus = can.Bus(interface="virtual", channel=f"twin-{setting}")
+    try:
+        d = ControllerDaemon(CS.load(None, [f"core.backend={setting}"], {}), bus, Codec())
+        assert twin.backend_of(d.core) == expected
+        e = PlantEmulator(PS.load(None, [f"core.backend={setting}"], {}), load_scenario("iso-c"), bus, Codec())
+        assert twin.backend_of(e.plant) == expected
+    finally:
+        bus.shutdown()
