@@ -6,6 +6,7 @@ Step cost: estimator + adaptive law (cores.controller.ControllerCore.step) on re
 per call, median / p99 in microseconds, beside the cost of the plant step in the same run.
 Simulation speed: `tools.sim.run` on the bump (3 s) and iso-c (10 s) scenarios, simulated seconds per wall
 second, for each controller.
+All on the pure-Python reference backend (bench/bench_twin.py compares it with the compiled twin).
 """
 from __future__ import annotations
 
@@ -56,7 +57,7 @@ def main() -> None:
     print("offline simulation speed (simulated s per wall s)")
     for scn in ("bump", "iso-c"):
         for name in CONTROLLERS:
-            r = run(load_scenario(scn), CoreConfig(controller=name))
+            r = run(load_scenario(scn), CoreConfig(controller=name), backend="python")
             print(f"  {scn:<6} {name:<18} {r.realtime_factor:6.1f}x real time ({r.steps} steps in {r.wall_s:.2f} s)")
 
 

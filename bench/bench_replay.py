@@ -10,7 +10,8 @@
    MCAP).
 3. MCAP bytes per minute of run for controller.mcap and plant.mcap with the writer's settings
    (64 KiB chunks, zstd when available), and messages per second, per file and per topic.
-Figures swing run to run on a shared 2-core VM: compare within one run.
+Figures swing run to run on a shared 2-core VM: compare within one run. The replaying core is the
+pure-Python reference (bench/bench_twin.py replays a 60 s log on both backends).
 """
 from __future__ import annotations
 
@@ -62,7 +63,7 @@ def main() -> None:
         res = [None]
 
         def do_replay():
-            res[0] = rp.replay(ctrl)
+            res[0] = rp.replay(ctrl, backend="python")
         t = best(do_replay, args.repeat)
         r = res[0]
         assert r.matched and r.steps == n, "the fresh run does not replay: run the tests"
@@ -106,7 +107,7 @@ def main() -> None:
 
         out = Path(tmp) / "w.whatif.mcap"
         t0 = time.perf_counter()
-        w = rp.replay(ctrl, ["limits.i_max_a=1.5"], out_path=out)
+        w = rp.replay(ctrl, ["limits.i_max_a=1.5"], out_path=out, backend="python")
         tw = time.perf_counter() - t0
         print(f"what-if (--set limits.i_max_a=1.5, writes {out.stat().st_size / 1e3:.0f} kB): {n / tw:,.0f} steps/s = "
               f"{n * 1e-3 / tw:.1f}x real time; command RMS diff {w.whatif.as_dict()['current_cmd_rms_diff_a']:.4f} A")
