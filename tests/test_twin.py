@@ -519,3 +519,12 @@ def test_the_daemons_take_core_backend(setting, expected):
         assert twin.backend_of(e.plant) == expected
     finally:
         bus.shutdown()
+
+
+@pytest.mark.parametrize("backend", ["python", "compiled"])
+def test_the_whole_daemon_golden_replays_on_both_backends(backend):
+    """mrd-replay --daemon --backend X: the faults golden through the whole daemon, every output equal."""
+    from tools.daemon_replay import daemon_replay
+
+    res = daemon_replay(ROOT / "tests" / "golden" / "faults_lockstep.mcap", [f"core.backend={backend}"])
+    assert res.ok, res.first.text() if res.first else res
