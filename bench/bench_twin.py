@@ -133,7 +133,8 @@ def bench_replay(seconds: float, repeat: int) -> None:
     from mrd.mcaplog import LogReadReport, iter_messages
     from service.config import SCHEMA, core_config
     from service.daemon import step_record
-    from tools import replay as rp
+    from tools import core_replay as rp
+    from tools.step_compare import Comparator
 
     import logging
 
@@ -178,7 +179,7 @@ def bench_replay(seconds: float, repeat: int) -> None:
             t = time.perf_counter()
             results = [core.step(1e-3, s) for s in samples]
             parts.append(f"core {be} {us(time.perf_counter() - t):.1f} us")
-        comp = rp.Comparator()
+        comp = Comparator()
         t = time.perf_counter()
         for i, (s, res_, lg) in enumerate(zip(samples, results, logged)):
             comp.diff(lg, step_record(i, s, res_, "adaptive"))
