@@ -11,38 +11,11 @@ import pytest
 from tools import daemon_replay as dr
 from tools.replay import _main as replay_main
 
+from test_replay import rewrite  # copies a log through McapLog, each message through an edit
+
 GOLDEN = Path(__file__).parent / "golden"
 FAULTS = GOLDEN / "faults_lockstep.mcap"
 sys.path.insert(0, str(GOLDEN))
-
-
-def _rewrite(src: Path, dst: Path, edit) -> None:
-    """Copy an MCAP record for record; `edit(topic, index_in_topic, dict) -> dict | None` may change a message."""
-    from mcap.reader import make_reader
-    from mcap.writer import Writer
-
-    with open(src, "rb") as f, open(dst, "wb") as g:
-        r = make_reader(f)
-        summary = r.get_summary()
-        w = Writer(g)
-        w.start()
-        schemas = {s.id: w.register_schema(s.name, s.encoding, s.data) for s in summary.schemas.values()}
-        chans = {c.id: w.register_channel(c.topic, c.message_encoding, schemas.get(c.schema_id, 0), c.metadata)
-                 for c in summary.channels.values()}
-        for a in r.iter_attachments():
-            w.add_attachment(a.create_time, a.log_time, a.name, a.media_type, a.data)
-        for m in r.iter_metadata():
-            w.add_metadata(m.name, m.metadata)
-        seen: dict[str, int] = {}
-        for _, ch, msg in r.iter_messages(log_time_order=False):
-            i = seen.get(ch.topic, 0)
-            seen[ch.topic] = i + 1
-            data = msg.data
-            new = edit(ch.topic, i, json.loads(data))
-            if new is not None:
-                data = json.dumps(new).encode()
-            w.add_message(chans[ch.id], msg.log_time, data, msg.publish_time, msg.sequence)
-        w.finish()
 
 
 def test_the_faults_golden_replays_through_the_whole_daemon():
@@ -86,24 +59,24 @@ def test_one_altered_frame_diverges_at_that_frame(tmp_path):
     steps = _frames_completing_steps(FAULTS)
     k = steps[len(steps) // 2]                                  # a frame in mid-run, answered in the log
 
-    def flip(topic, i, d):
-        if topic == "/can/rx" and i == k:
-            b = bytearray.fromhex(d["data"])
-            b[7] ^= 0x5A                                          # the CRC byte (dbc: CRC 56|8)
-            d["data"] = b.hex()
-            return d
-        return None
+    seen = [0]
 
-    bad = tmp_path / "altered.mcap"
-    _rewrite(FAULTS, bad, flip)
+    def flip(topic, d):
+        if topic == "/can/rx":
+            if seen[0] == k:
+                b = bytearray.fromhex(d["data"])
+                b[7] ^= 0x5A                                      # the CRC byte (dbc: CRC 56|8)
+                d["data"] = b.hex()
+            seen[0] += 1
+        return d
+
+    bad = rewrite(FAULTS, tmp_path / "altered.mcap", flip)
     res = dr.daemon_replay(bad)
     assert not res.ok
     assert res.first.after_rx - 1 == k, res.first.text()
     assert res.first.kind in ("command", "step")
     # and the unaltered copy made the same way matches (the rewrite itself changes nothing)
-    same = tmp_path / "copy.mcap"
-    _rewrite(FAULTS, same, lambda *a: None)
-    assert dr.daemon_replay(same).ok
+    assert dr.daemon_replay(rewrite(FAULTS, tmp_path / "copy.mcap")).ok
 
 
 def _frames_completing_steps(path: Path) -> list[int]:

@@ -8,8 +8,8 @@ from pathlib import Path
 from typing import Callable
 
 from mrd import cli
+from tools.core_replay import PROGRESS_PERIOD_S
 
-PROGRESS_PERIOD_S = 1.0
 
 
 @dataclass

@@ -13,13 +13,12 @@ from typing import Any, Callable, Iterable
 
 from mrd import cli, logschemas
 from mrd.wire.frames import Sample
-from tools.step_compare import Comparator, Divergence
+from tools.step_compare import SAMPLE_FIELDS, Comparator, Divergence
 
 PROG = "mrd-replay"
 SAMPLE_TOPIC = "/controller/sample"
 STEP_TOPIC = "/controller/step"
-SAMPLE_FIELDS = Sample.__slots__            # the daemon logs samples field for field (mrd.logschemas SAMPLE)
-PROGRESS_PERIOD_S = 1.0
+PROGRESS_PERIOD_S = 1.0                      # progress callbacks at most once a second (every replay and player)
 
 
 def sample_from_dict(d: dict) -> Sample:

@@ -194,7 +194,7 @@ def daemon_replay(path: str | Path, overrides: Iterable[str] = (),
     from mrd.log.reader import LogReadReport, iter_messages
     from mrd.wire.codec import Codec
     from service.daemon import ControllerDaemon
-    from tools.core_replay import load_logged_config
+    from tools.core_replay import PROGRESS_PERIOD_S, load_logged_config
     from tools.step_compare import Comparator
 
     path = Path(path)
@@ -261,7 +261,7 @@ def daemon_replay(path: str | Path, overrides: Iterable[str] = (),
         collect()
 
     t_start = time.perf_counter()
-    t_progress = t_start + 1.0
+    t_progress = t_start + PROGRESS_PERIOD_S
     skipped = 0
     # the replayed daemon's journal warnings were the logged run's: not repeated
     with _Quiet():
@@ -286,7 +286,7 @@ def daemon_replay(path: str | Path, overrides: Iterable[str] = (),
                 pending = clock.t
                 if progress is not None and not n_rx & 1023 and time.perf_counter() >= t_progress:
                     progress(n_rx, len(rx), time.perf_counter() - t_start)
-                    t_progress = time.perf_counter() + 1.0
+                    t_progress = time.perf_counter() + PROGRESS_PERIOD_S
                 continue
             if topic == TX:
                 fid, data = rec["arbitration_id"], bytes.fromhex(rec["data"])

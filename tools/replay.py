@@ -32,10 +32,9 @@ from pathlib import Path
 
 from mrd import cli
 from tools.bus_player import play_to_bus
-from tools.core_replay import load_logged_config, replay
+from tools.core_replay import PROG, load_logged_config, replay
 from tools.step_compare import Comparator, fmt_value
 
-PROG = "mrd-replay"
 
 
 # ------------------------------------------------------------------------------------------ CLI

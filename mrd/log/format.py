@@ -6,7 +6,9 @@ Every module of `mrd.log` builds on this one. Messages are JSON (orjson) describ
 
 from __future__ import annotations
 
+import os
 from importlib import metadata as _im
+from pathlib import Path
 from typing import Any
 
 import orjson
@@ -23,6 +25,21 @@ MESSAGE_ENCODING = "json"
 
 class LogError(Exception):
     """A log cannot be opened, written or read; the message is one line naming the file and the remedy."""
+
+
+MEDIA_TYPES = {".dbc": "text/x-dbc", ".json": "application/json", ".toml": "application/toml",
+               ".txt": "text/plain", ".yaml": "application/yaml"}
+
+
+def read_attachment_file(path: str | os.PathLike, media_type: str | None = None) -> tuple[str, bytes, str]:
+    """(name, data, media type) of a file to attach to a log (the type from its suffix unless given);
+    LogError naming the file when it cannot be read. Both writers (McapLog, ShmLog) attach through it."""
+    p = Path(path)
+    try:
+        data = p.read_bytes()
+    except OSError as e:
+        raise LogError(f"cannot attach {p} to the log: {e.strerror or e}; check the path") from None
+    return p.name, data, media_type or MEDIA_TYPES.get(p.suffix.lower(), "application/octet-stream")
 
 
 def package_version(dist: str) -> str:

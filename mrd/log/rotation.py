@@ -22,7 +22,7 @@ from typing import IO, Any
 from mcap.writer import CompressionType, Writer
 
 from mrd import logschemas
-from mrd.log.format import MCAP_SUFFIX, PROFILE, LogError, package_version
+from mrd.log.format import MCAP_SUFFIX, PROFILE, LogError, package_version, read_attachment_file
 
 _log = logging.getLogger("mrd.log")
 
@@ -98,16 +98,7 @@ class LogFiles:
         return (str(name), bytes(data), str(media_type), time.time_ns())
 
     def _file_attachment(self, path: str | os.PathLike, media_type: str | None = None) -> tuple[str, bytes, str, int]:
-        p = Path(path)
-        try:
-            data = p.read_bytes()
-        except OSError as e:
-            raise LogError(f"cannot attach {p} to the log: {e.strerror or e}; check the path") from None
-        if media_type is None:
-            media_type = {".dbc": "text/x-dbc", ".json": "application/json", ".toml": "application/toml",
-                          ".txt": "text/plain", ".yaml": "application/yaml"}.get(p.suffix.lower(),
-                                                                                   "application/octet-stream")
-        return self._attachment(p.name, data, media_type)
+        return self._attachment(*read_attachment_file(path, media_type))
 
     @staticmethod
     def _base_metadata(scenario: str | None, run_id: str | None, extra: dict[str, Any] | None) -> dict[str, str]:

@@ -38,7 +38,7 @@ from typing import Any, Iterable
 import orjson
 
 from mrd import logschemas
-from mrd.log.format import MCAP_SUFFIX, LogError, encode_message, json_default
+from mrd.log.format import MCAP_SUFFIX, LogError, encode_message, json_default, read_attachment_file
 from mrd.log.shmring import (CONSUMED, FAILURES, FLAG_LOSSY, KIND_FRAME, KIND_JSON, KIND_TOPIC, RESUMED,
                              TEXT_ERROR, TEXT_PATH, WRITTEN, Producer, Ring)
 from mrd.log.writer import LogStats
@@ -126,7 +126,7 @@ class ShmLog:
         self._paths = [self._folder / (name if name.endswith(MCAP_SUFFIX) else name + MCAP_SUFFIX)]
         atts = [(n, d.encode() if isinstance(d, str) else bytes(d), m) for n, d, m in attachments]
         for p in attach_files:
-            atts.append(self._read_file(p, None))
+            atts.append(read_attachment_file(p))
         meta = {"pid": str(os.getpid()), "argv": " ".join(sys.argv), "log_backend": backend,
                 "logger_process": "mrd.log.loggerd"}
         meta.update({str(k): str(v) for k, v in (metadata or {}).items()})
@@ -273,7 +273,7 @@ class ShmLog:
         self._send(("attach", (str(name), data.encode() if isinstance(data, str) else bytes(data), str(media_type))))
 
     def attach_file(self, path: str | os.PathLike, media_type: str | None = None) -> None:
-        self._send(("attach", self._read_file(path, media_type)))
+        self._send(("attach", read_attachment_file(path, media_type)))
 
     def add_metadata(self, name: str, data: dict[str, Any]) -> None:
         self._send(("metadata", (str(name), {str(k): str(v) for k, v in data.items()})))
@@ -370,16 +370,3 @@ class ShmLog:
             self._proc.kill()
             self._proc.wait()
         self._ring.close()
-
-    @staticmethod
-    def _read_file(path: str | os.PathLike, media_type: str | None) -> tuple[str, bytes, str]:
-        p = Path(path)
-        try:
-            data = p.read_bytes()
-        except OSError as e:
-            raise LogError(f"cannot attach {p} to the log: {e.strerror or e}; check the path") from None
-        if media_type is None:
-            media_type = {".dbc": "text/x-dbc", ".json": "application/json", ".toml": "application/toml",
-                          ".txt": "text/plain", ".yaml": "application/yaml"}.get(p.suffix.lower(),
-                                                                                   "application/octet-stream")
-        return (p.name, data, media_type)
