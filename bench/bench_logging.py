@@ -52,6 +52,8 @@ VARIANTS = {
     "compact": _both("log.backend", "mcap") + COMPACT,
     "shm+compact": _both("log.backend", "shm") + COMPACT,
     "shm-foxglove+compact": _both("log.backend", "shm-foxglove") + COMPACT,
+    "shm-foxglove+compact+idle": _both("log.backend", "shm-foxglove") + COMPACT + _both("log.shm_sched", "idle"),
+    "shm-foxglove+compact+nice19": _both("log.backend", "shm-foxglove") + COMPACT + _both("log.shm_nice", "19"),
 }
 
 

@@ -61,7 +61,8 @@ def open_run_log(log_dir: str | None, cfg, name: str, **mcap_kw):
             backend = SHM_BACKENDS[backend]
         if backend in SHM_BACKENDS:       # a shared-memory ring drained by a logger process (mrd.log.shmlog)
             sink = ShmLog(folder, name, config=cfg.as_dict(), run_id=folder.name, backend=backend,
-                          ring_kib=cfg["log.shm_ring_kib"], nice=cfg["log.shm_nice"], **mcap_kw)
+                          ring_kib=cfg["log.shm_ring_kib"], nice=cfg["log.shm_nice"], sched=cfg["log.shm_sched"],
+                          **mcap_kw)
         else:
             sink = McapLog(folder, name, config=cfg.as_dict(), run_id=folder.name, backend=backend, **mcap_kw)
     except LogError as e:
@@ -126,6 +127,11 @@ def daemon_params(log_name: str, fifo_priority: int) -> list[Param]:
               "5 s of a controller's full log); a full ring drops and counts", min=64, max=1 << 20),
         Param("log.shm_nice", int, 5, "", "niceness of the logger process of log.backend=shm (it yields the cores "
               "to the loops; the ring holds what it has not written yet)", min=0, max=19),
+        Param("log.shm_sched", str, "idle", "", "scheduling class of the logger process of log.backend=shm: idle "
+              "(SCHED_IDLE, the default: a waking loop always preempts it, and it writes on the time the loops leave; "
+              "a machine saturated by other work can fill the ring, which then drops and counts) or normal (at "
+              "log.shm_nice; docs/timing.md)",
+              choices=("normal", "idle")),
         Param("log.rotate_minutes", float, 60.0, "min", "start a new MCAP file this often (bounds the writer's index "
               "memory on long runs, about 17 MB per hour of file); 0: only on SIGHUP", min=0.0, max=1e6),
         Param("realtime.sched_fifo", bool, False, "", "ask for SCHED_FIFO (warning when not permitted)"),

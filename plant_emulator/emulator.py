@@ -317,7 +317,10 @@ class PlantEmulator:
 
     # ---------------------------------------------------------------- phases
     def send_sample(self, k: int) -> int:
-        """Phases measure, log, encode, send: sample k out (with faults); returns its counter."""
+        """Phases measure, encode, send, log: sample k out (with faults); returns its counter.
+
+        The log hand-off comes after both frames are on the bus: logging between them delayed the
+        second frame, and with it the controller's step, by the hand-off's cost (issue 13)."""
         clock, ph, faults = self.clock, self.phases, self.faults
         t_s = k * self.period_s
         self.t_k_s = self.plant.t_s
@@ -325,18 +328,6 @@ class PlantEmulator:
         m = faults.measurement(t_s, self.plant.measure())
         t1 = clock()
         ph.add(P_MEASURE, t1 - t0)
-        if self.log is not None:        # ground truth at the sample instant t_k
-            tr = self.plant.truth()
-            self.log.write("/plant/truth", {
-                "t_s": tr.t_s, "x": list(tr.x), "z_r_m": tr.z_r_m, "dz_r_mps": tr.dz_r_mps, "z_def_m": tr.z_def_m,
-                "v_def_mps": tr.v_def_mps, "f_mr_n": tr.f_mr_n, "tyre_load_n": tr.tyre_load_n,
-                "ddz_s_mps2": tr.ddz_s_mps2, "current_applied_a": tr.current_applied_a,
-                "current_cmd_a": tr.current_cmd_a, "damper_theta": list(tr.damper), "sample": k,
-                "faults": faults.active_kinds(t_s)},
-                self.start_wall + k * self.period_ns)
-            t0 = clock()
-            ph.add(P_LOG, t0 - t1)
-            t1 = t0
         c = faults.counter(k, t_s)
         self.counter_k = c
         frames = self.codec.encode_sample(self.wire.clip(c, m))
@@ -344,14 +335,30 @@ class PlantEmulator:
         ph.add(P_ENCODE, now - t1)
         self.answered[c] = False
         self.sent_ns[c] = now
+        sent = []
         for delay_s, fid, data in faults.frames(t_s, frames):
             if delay_s > 0:
                 self._seq += 1
                 heapq.heappush(self.pending, (now + int(delay_s * 1e9), self._seq, fid, data))
             else:
-                self.send(fid, data)
+                send_frame(self.bus, fid, data, self.tx, own=self.own)
+                sent.append((fid, data, time.time_ns()))
         self.sent_ns[c] = t_sent = clock()
         ph.add(P_SEND, t_sent - now)
+        if self.log is not None:
+            w = self.log.write
+            if self.log_frames:
+                for fid, data, wall in sent:
+                    w("/can/tx", sent_frame(fid, data, wall), wall)
+            tr = self.plant.truth()       # ground truth at the sample instant t_k (the plant has not moved)
+            w("/plant/truth", {
+                "t_s": tr.t_s, "x": list(tr.x), "z_r_m": tr.z_r_m, "dz_r_mps": tr.dz_r_mps, "z_def_m": tr.z_def_m,
+                "v_def_mps": tr.v_def_mps, "f_mr_n": tr.f_mr_n, "tyre_load_n": tr.tyre_load_n,
+                "ddz_s_mps2": tr.ddz_s_mps2, "current_applied_a": tr.current_applied_a,
+                "current_cmd_a": tr.current_cmd_a, "damper_theta": list(tr.damper), "sample": k,
+                "faults": faults.active_kinds(t_s)},
+              self.start_wall + k * self.period_ns)
+            ph.add(P_LOG, clock() - t_sent)
         for fid, data in faults.flood(t_s, self.period_s):
             self.send(fid, data)
         return c

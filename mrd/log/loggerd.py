@@ -30,6 +30,14 @@ def main(argv: list[str]) -> int:
     kind, init = conn.recv()
     if kind != "init":
         return 2
+    if init.get("sched") == "idle":
+        # SCHED_IDLE: any runnable loop preempts the logger at once on wake-up (the kernel's fair class
+        # preempts an idle-policy task unconditionally), instead of waiting out the logger's slice
+        try:
+            os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+        except (OSError, AttributeError) as e:
+            print(f"mrd.log.loggerd: cannot set SCHED_IDLE ({getattr(e, 'strerror', None) or e}); the logger "
+                  "process runs at niceness log.shm_nice instead", file=sys.stderr)
     try:
         os.nice(int(init["nice"]))
     except OSError as e:     # a sandbox without setpriority (deploy/*.service allow it): runs at the daemon's
@@ -110,6 +118,7 @@ def main(argv: list[str]) -> int:
                 ru = resource.getrusage(resource.RUSAGE_SELF)
                 log.add_metadata("mrd.loggerd", {"cpu_s": f"{ru.ru_utime + ru.ru_stime:.3f}", "records": consumed,
                                                  "wall_s": f"{time.monotonic() - t_start:.3f}", "nice": os.nice(0),
+                                                 "sched": "idle" if os.sched_getscheduler(0) == os.SCHED_IDLE else "normal",
                                                  "ended_by": "close" if kind == "close" else "producer gone"})
                 st = log.close()
                 if kind == "close":

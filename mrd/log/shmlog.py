@@ -107,13 +107,15 @@ class ShmLog:
     """
 
     def __init__(self, folder: str | os.PathLike, name: str, *, backend: str = "shm", ring_kib: int = 8192,
-                 nice: int = 5, config: dict[str, Any] | None = None, metadata: dict[str, Any] | None = None,
+                 nice: int = 5, sched: str = "normal", config: dict[str, Any] | None = None,
+                 metadata: dict[str, Any] | None = None,
                  attachments: Iterable[tuple[str, bytes | str, str]] = (),
                  attach_files: Iterable[str | os.PathLike] = (), **mcap_kw: Any) -> None:
         """backend: "shm" (the logger writes with the Python `mcap` writer) or "shm-foxglove" (with
         foxglove-sdk's compiled writer). ring_kib: the ring's size (8 MiB: about 5 s of a controller's
         full log). nice: the logger process's niceness (it yields the cores to the loops; the ring holds
-        what it has not written yet). The rest is McapLog's (folder, name, config, metadata, attachments,
+        what it has not written yet). sched: "normal", or "idle" for SCHED_IDLE (a waking loop preempts the
+        logger at once; falls back to `nice` where not permitted). The rest is McapLog's (folder, name, config, metadata, attachments,
         attach_files, chunk_size, compression, flush_interval_s, overwrite, scenario, run_id,
         retry_interval_s); `queue_size` is the logger's own queue."""
         if backend not in SHM_BACKENDS:
@@ -163,6 +165,7 @@ class ShmLog:
         self._alive_checked = 0.0
         self._dead = False
         init = {"folder": str(self._folder), "name": name, "writer": SHM_BACKENDS[backend], "nice": int(nice),
+                "sched": sched,
                 "config": config, "metadata": meta, "attachments": atts, "mcap_kw": mcap_kw,
                 "topics": {t: list(v) for t, v in self._registry.items()}}
         kind, payload = self._call(("init", init), START_TIMEOUT_S)
