@@ -15,8 +15,8 @@ vcan0), realtime, iso-c, adaptive controller, in this order in one run:
   compact        mcap writer thread, the controller's compact per-step record (log.record=compact: raw
                  frames plus one /controller/step_compact a step instead of sample + step)
   shm+compact, shm-foxglove+compact   the combinations (the last is the default)
-  shm-foxglove+compact+normal, +nice19   the default with the logger process at log.shm_sched=normal
-                 (niceness 5, or 19) instead of the default SCHED_IDLE (every shm variant above runs idle)
+  shm-foxglove+compact+idle, +nice19   the default with its logger processes under SCHED_IDLE
+                 (log.shm_sched=idle) or at niceness 19 instead of 5
 For each: the plant's round trip p50/p99/p99.9/max and late share, and the ratios the issue sets as
 targets: p99 / echo p99 <= 1.3, late share / max(echo late share, 0.1 %) <= 2, p99 / logging-off
 p99 <= 1.15; then lockstep throughput (bump) with each writer against logging off (target >= 0.8).
@@ -54,9 +54,8 @@ VARIANTS = {
     "compact": _both("log.backend", "mcap") + COMPACT,
     "shm+compact": _both("log.backend", "shm") + COMPACT,
     "shm-foxglove+compact": _both("log.backend", "shm-foxglove") + COMPACT,
-    "shm-foxglove+compact+normal": _both("log.backend", "shm-foxglove") + COMPACT + _both("log.shm_sched", "normal"),
-    "shm-foxglove+compact+nice19": (_both("log.backend", "shm-foxglove") + COMPACT + _both("log.shm_sched", "normal")
-                                    + _both("log.shm_nice", "19")),
+    "shm-foxglove+compact+idle": _both("log.backend", "shm-foxglove") + COMPACT + _both("log.shm_sched", "idle"),
+    "shm-foxglove+compact+nice19": _both("log.backend", "shm-foxglove") + COMPACT + _both("log.shm_nice", "19"),
 }
 
 

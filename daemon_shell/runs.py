@@ -127,10 +127,10 @@ def daemon_params(log_name: str, fifo_priority: int) -> list[Param]:
               "5 s of a controller's full log); a full ring drops and counts", min=64, max=1 << 20),
         Param("log.shm_nice", int, 5, "", "niceness of the logger process of log.backend=shm (it yields the cores "
               "to the loops; the ring holds what it has not written yet)", min=0, max=19),
-        Param("log.shm_sched", str, "idle", "", "scheduling class of the logger process of log.backend=shm: idle "
-              "(SCHED_IDLE, the default: a waking loop always preempts it, and it writes on the time the loops leave; "
-              "a machine saturated by other work can fill the ring, which then drops and counts) or normal (at "
-              "log.shm_nice; docs/timing.md)",
+        Param("log.shm_sched", str, "normal", "", "scheduling class of the logger process of log.backend=shm: normal "
+              "(at log.shm_nice, the default) or idle (SCHED_IDLE: a waking loop always preempts it, which cuts the "
+              "loops' tail latency, but it writes only on CPU time nothing else wants: on a machine busy with other "
+              "work, even niced work, the ring fills and drops; for a dedicated rig, docs/timing.md)",
               choices=("normal", "idle")),
         Param("log.rotate_minutes", float, 60.0, "min", "start a new MCAP file this often (bounds the writer's index "
               "memory on long runs, about 17 MB per hour of file); 0: only on SIGHUP", min=0.0, max=1e6),
