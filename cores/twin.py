@@ -15,24 +15,25 @@ What the twin covers (docs/backend.md):
 
 Selection: `select(requested, stderr)` turns a `--backend` value (or None: the default) into the backend
 used: `compiled` when it is built, else `python`, saying so once on `stderr` (the stream is passed in:
-this module does no I/O of its own). The environment variable `MRD_BACKEND` (python|compiled) sets the
+this module does no I/O of its own). The rules live in mrd/backend.py, shared with the codec's twin
+(mrd.wire._wirec): one notice per process names every compiled part that is missing. The environment variable `MRD_BACKEND` (python|compiled) sets the
 default (CI runs the bit-identity tests once per backend with it); an explicit request wins.
 """
 from __future__ import annotations
 
 import hashlib
-import os
 from pathlib import Path
 
 from cores import detmath
 from cores.control_law import AdaptiveLaw, PassiveLaw, SkyhookLaw
 from cores.controller import ControllerCore, CoreConfig, StepResult
 from cores.plant import Measurement, QuarterCarPlant, Truth
+from mrd import backend as _backend
 from mrd.params import DamperParams
 from cores.roads import BumpRoad, FlatRoad, IsoRoad, SineRoad
 
-BACKENDS = ("python", "compiled")
-ENV_VAR = "MRD_BACKEND"
+BACKENDS = _backend.BACKENDS
+ENV_VAR = _backend.ENV_VAR
 COMPILED_CONTROLLERS = ("adaptive", "adaptive-ce", "frozen", "gradient", "passive", "skyhook")
 
 
@@ -54,56 +55,29 @@ def _load_twin():
 _twin, IMPORT_ERROR = _load_twin()
 
 
-class BackendError(ValueError):
-    """An unusable backend request; the message says what to do."""
+_MODULE = "cores._twin"
+_backend.register(_MODULE, "compiled twin", IMPORT_ERROR)
+BackendError = _backend.BackendError
 
 
 def compiled_available() -> bool:
     return _twin is not None
 
 
-_noticed = False
-
-
 def fallback_notice() -> str:
-    return ("mrd: the compiled twin (cores._twin) is not built"
-            + (f" ({IMPORT_ERROR})" if IMPORT_ERROR else "")
-            + ": using the pure-Python backend (same results, slower). To build it install a C compiler and "
-              "Python's headers (Debian: apt install gcc python3-dev) and reinstall (make venv).")
+    """The once-said notice (mrd.backend: it names every compiled part that is missing)."""
+    return _backend.fallback_notice() or _backend.fallback_notice((_MODULE,))
 
 
 def default_backend() -> str:
-    env = os.environ.get(ENV_VAR, "").strip().lower()
-    if env:
-        if env not in BACKENDS:
-            raise BackendError(f"{ENV_VAR}={env!r}: must be one of {', '.join(BACKENDS)} (or unset)")
-        return env
-    return "compiled" if compiled_available() else "python"
+    return _backend.default_backend((_MODULE,))
 
 
 def select(requested: str | None = None, stderr=None) -> str:
     """The backend to use for a request (None or "auto": the default). An explicit `compiled` without the built
-    extension is a BackendError; the default falls back to `python` and writes `fallback_notice()` to
-    `stderr` once per process."""
-    global _noticed
-    if requested == "auto":             # the daemons' core.backend default
-        requested = None
-    if requested is not None:
-        requested = str(requested).strip().lower()
-        if requested not in BACKENDS:
-            raise BackendError(f"backend must be one of {', '.join(BACKENDS)}, not {requested!r}")
-    want = requested or default_backend()
-    if want == "compiled" and not compiled_available():
-        if requested == "compiled" or os.environ.get(ENV_VAR, "").strip().lower() == "compiled":
-            raise BackendError("the compiled backend was asked for but cores._twin is not built"
-                               + (f" ({IMPORT_ERROR})" if IMPORT_ERROR else "")
-                               + ": install gcc and python3-dev and reinstall (make venv), or use --backend python")
-        want = "python"
-    if not compiled_available() and requested is None and not _noticed:
-        _noticed = True
-        if stderr is not None:
-            print(fallback_notice(), file=stderr)
-    return want
+    extension is a BackendError; the default falls back to `python` and writes the fallback notice to
+    `stderr` once per process (mrd.backend.select: one notice for the twin and the codec)."""
+    return _backend.select(requested, stderr, (_MODULE,))
 
 
 # ---------------------------------------------------------------------------------------------- core

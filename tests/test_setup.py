@@ -53,7 +53,8 @@ def test_every_declared_dependency_is_pinned_with_a_hash():
 @pytest.mark.skipif(shutil.which("make") is None, reason="make is not installed")
 def test_missing_venv_module_is_one_line_naming_the_package(tmp_path):
     (tmp_path / "cores").mkdir()
-    for f in ("Makefile", "pyproject.toml", "requirements.lock", "setup.py", "cores/_twin.c"):
+    (tmp_path / "mrd" / "wire").mkdir(parents=True)
+    for f in ("Makefile", "pyproject.toml", "requirements.lock", "setup.py", "cores/_twin.c", "mrd/wire/_wirec.c"):
         shutil.copy(ROOT / f, tmp_path / f)
     fake = tmp_path / "python3-without-venv"
     fake.write_text(f"#!/bin/sh\nif [ \"$1\" = -m ] && [ \"$2\" = venv ]; then\n"

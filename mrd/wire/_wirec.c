@@ -1,0 +1,1168 @@
+/* mrd.wire._wirec: the compiled twin of the codec's check and pack (issue 17).
+ *
+ * TABLE-DRIVEN: nothing about a frame's layout is written here. mrd/wire/layout.py compiles the DBC at
+ * start-up (the DBC stays the only description of frames); mrd/wire/compiled.py hands this module, per
+ * message, its frame ID, E2E register (from the data ID), counter and CRC positions and, per signal, the
+ * start bit, length, signedness, float-ness, conversion kind, factor, offset, [min|max] and raw range,
+ * plus the CRC table of mrd/wire/crc.py.
+ *
+ * The pure-Python code (mrd/wire/layout.py, receivers.py, codec.py) stays the reference; this file
+ * repeats it operation for operation so that results are the same objects and the same bits
+ * (tests/test_wirec.py):
+ *   - decode: raw * scale + offset in the types Python uses (int arithmetic for integer factors,
+ *     doubles otherwise; the identity conversion returns the raw int); plausibility `lo <= v <= hi`;
+ *   - encode: round((v - offset) / scale) with CPython's float round (half to even), cantools'
+ *     divmod path for integer factors (CPython's float_divmod repeated), PyFloat_Pack4/8 for floats;
+ *   - counter continuity, lost frames, pending half sample and the Sample join as in
+ *     receivers.SampleAssembler.feed.
+ * Where the reference rejects a frame, this code calls back into Python (`reject`), which builds the
+ * Rejection with the reference's own text methods and counts it. Where an encode would raise (a value
+ * that is not finite, out of range, or of a type this code does not read), nothing is changed and the
+ * reference encoder is called instead: it raises the reference's exact error (or encodes the value).
+ * Built with -O2 -fno-fast-math -ffp-contract=off (setup.py).
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <structmember.h>
+#include <math.h>
+#include <stdint.h>
+#include <string.h>
+
+#if defined(__FAST_MATH__)
+#error "mrd/wire/_wirec.c must not be built with -ffast-math: the codec twin must equal the Python reference bit for bit"
+#endif
+#if defined(__i386__) && !defined(__SSE2_MATH__)
+#error "mrd/wire/_wirec.c needs SSE2 doubles (x87 excess precision would change the last bits)"
+#endif
+
+#define MAX_SIGS 48
+#define MAX_MSGS 8
+#define MAX_FIELDS 16
+#define FRAME_LEN 8
+#define MODULO 16
+
+enum { K_IDENT = 0, K_SCALED = 1, K_INTCONV = 2 };
+enum { R_MALFORMED = 0, R_UNKNOWN_ID, R_WRONG_DLC, R_BAD_CRC, R_REPEATED, R_JUMP, R_IMPLAUSIBLE, R_INCOMPLETE };
+
+static const double TWO53 = 9007199254740992.0;
+
+typedef struct {
+    int start, length, is_signed, is_float, kind;
+    int scale_int, offset_int;       /* the DBC's factor / offset are Python ints (int arithmetic) */
+    double scale, offset;
+    long long iscale, ioffset;
+    double minimum, maximum;
+    long long raw_min, raw_max;
+    uint64_t mask;
+} Sig;
+
+typedef struct {
+    int n;
+    Sig s[MAX_SIGS];
+} Group;
+
+typedef struct {
+    long long fid;
+    PyObject *fid_obj;        /* the frame ID as a Python int */
+    PyObject *layout;         /* the MessageLayout (returned by check) */
+    unsigned reg;
+    int counter_byte, counter_shift, crc_byte;
+    Group g;
+} Msg;
+
+typedef struct { int is_int; long long i; double d; } Val;
+
+/* ------------------------------------------------------------------ tables */
+
+static unsigned char CRC_T[256];
+static unsigned CRC_XOR_OUT;
+static int crc_set = 0;
+
+static int as_ll(PyObject *o, long long *out, const char *what)
+{
+    int of = 0;
+    long long v = PyLong_AsLongLongAndOverflow(o, &of);
+    if (v == -1 && PyErr_Occurred())
+        return -1;
+    if (of) {
+        PyErr_Format(PyExc_ValueError, "_wirec: %s does not fit 64 bits", what);
+        return -1;
+    }
+    *out = v;
+    return 0;
+}
+
+static int num_to(PyObject *o, double *d, long long *i, int *is_int, const char *what)
+{
+    if (PyLong_Check(o)) {
+        if (as_ll(o, i, what) < 0)
+            return -1;
+        if (*i > (long long)TWO53 || *i < -(long long)TWO53) {
+            PyErr_Format(PyExc_ValueError, "_wirec: %s is not exact as a double", what);
+            return -1;
+        }
+        *d = (double)*i;
+        *is_int = 1;
+        return 0;
+    }
+    *d = PyFloat_AsDouble(o);
+    if (*d == -1.0 && PyErr_Occurred())
+        return -1;
+    *i = 0;
+    *is_int = 0;
+    return 0;
+}
+
+/* signal table: (start, length, signed, is_float, kind, scale, offset, minimum, maximum, raw_min, raw_max) */
+static int parse_sig(PyObject *t, Sig *s)
+{
+    PyObject *scale, *offset, *mn, *mx, *rmin, *rmax;
+    int mi, ma;
+    long long dummy;
+    if (!PyArg_ParseTuple(t, "iippiOOOOOO", &s->start, &s->length, &s->is_signed, &s->is_float, &s->kind,
+                          &scale, &offset, &mn, &mx, &rmin, &rmax))
+        return -1;
+    if (s->start < 0 || s->length < 1 || s->length > 53 || s->start + s->length > 64
+        || s->kind < K_IDENT || s->kind > K_INTCONV) {
+        PyErr_SetString(PyExc_ValueError, "_wirec: signal start/length/kind outside what the twin reads");
+        return -1;
+    }
+    if (s->is_float && !((s->length == 32 || s->length == 64) && s->start % 8 == 0)) {
+        PyErr_SetString(PyExc_ValueError, "_wirec: float signals must be byte-aligned 32 or 64 bits");
+        return -1;
+    }
+    if (s->is_float && s->length == 64) {       /* 64-bit floats cannot fit bytes 0-5 anyway */
+        PyErr_SetString(PyExc_ValueError, "_wirec: 64-bit float signal");
+        return -1;
+    }
+    if (num_to(scale, &s->scale, &s->iscale, &s->scale_int, "factor") < 0
+        || num_to(offset, &s->offset, &s->ioffset, &s->offset_int, "offset") < 0
+        || num_to(mn, &s->minimum, &dummy, &mi, "minimum") < 0
+        || num_to(mx, &s->maximum, &dummy, &ma, "maximum") < 0
+        || as_ll(rmin, &s->raw_min, "raw minimum") < 0 || as_ll(rmax, &s->raw_max, "raw maximum") < 0)
+        return -1;
+    s->mask = s->length == 64 ? ~(uint64_t)0 : (((uint64_t)1 << s->length) - 1);
+    return 0;
+}
+
+/* message table: (frame_id, layout, register, counter_byte, counter_shift, crc_byte, (signal tables...)) */
+static int parse_msg(PyObject *t, Msg *m)
+{
+    PyObject *fid, *layout, *sigs;
+    if (!PyArg_ParseTuple(t, "OOIiiiO!", &fid, &layout, &m->reg, &m->counter_byte, &m->counter_shift,
+                          &m->crc_byte, &PyTuple_Type, &sigs))
+        return -1;
+    if (!PyLong_CheckExact(fid) || as_ll(fid, &m->fid, "frame ID") < 0) {
+        if (!PyErr_Occurred())
+            PyErr_SetString(PyExc_TypeError, "_wirec: frame ID must be an int");
+        return -1;
+    }
+    if (m->reg > 255 || m->counter_byte < 0 || m->counter_byte > 6 || m->counter_shift < 0 || m->counter_shift > 4
+        || m->crc_byte < 0 || m->crc_byte > 7) {
+        PyErr_SetString(PyExc_ValueError, "_wirec: register/counter/CRC position outside the frame");
+        return -1;
+    }
+    Py_ssize_t n = PyTuple_GET_SIZE(sigs);
+    if (n > MAX_SIGS) {
+        PyErr_SetString(PyExc_ValueError, "_wirec: too many signals");
+        return -1;
+    }
+    m->g.n = (int)n;
+    for (Py_ssize_t i = 0; i < n; i++)
+        if (parse_sig(PyTuple_GET_ITEM(sigs, i), &m->g.s[i]) < 0)
+            return -1;
+    Py_INCREF(fid);
+    Py_INCREF(layout);
+    m->fid_obj = fid;
+    m->layout = layout;
+    return 0;
+}
+
+static void msg_clear(Msg *m)
+{
+    Py_CLEAR(m->fid_obj);
+    Py_CLEAR(m->layout);
+}
+
+/* ------------------------------------------------------------------ CRC, decode, check, pack */
+
+static inline unsigned e2e_crc(unsigned reg, const unsigned char *d)
+{
+    unsigned c = CRC_T[reg ^ d[0]];
+    c = CRC_T[c ^ d[1]];
+    c = CRC_T[c ^ d[2]];
+    c = CRC_T[c ^ d[3]];
+    c = CRC_T[c ^ d[4]];
+    c = CRC_T[c ^ d[5]];
+    c = CRC_T[c ^ d[6]];
+    return c ^ CRC_XOR_OUT;
+}
+
+static inline uint64_t le64(const unsigned char *d)
+{
+    uint64_t u = 0;
+    for (int i = FRAME_LEN - 1; i >= 0; i--)
+        u = (u << 8) | d[i];
+    return u;
+}
+
+/* layout.SignalGroup.physical for one signal: `raw * scale + offset` (the raw value for identity) */
+static inline void sig_decode(const Sig *s, const unsigned char *d, uint64_t u, Val *v)
+{
+    if (s->is_float) {
+        double raw = PyFloat_Unpack4((const char *)d + s->start / 8, 1);   /* struct '<f' */
+        v->is_int = 0;
+        v->d = s->kind == K_IDENT ? raw : raw * s->scale + s->offset;
+        return;
+    }
+    uint64_t r = (u >> s->start) & s->mask;
+    long long raw = (s->is_signed && ((r >> (s->length - 1)) & 1)) ? (long long)(r | ~s->mask) : (long long)r;
+    if (s->kind == K_IDENT) {
+        v->is_int = 1;
+        v->i = raw;
+    } else if (s->scale_int && s->offset_int) {        /* int * int + int: an int */
+        v->is_int = 1;
+        v->i = raw * s->iscale + s->ioffset;
+    } else if (s->scale_int) {                         /* (int * int) + float */
+        v->is_int = 0;
+        v->d = (double)(raw * s->iscale) + s->offset;
+    } else {                                           /* int * float + (int or float) */
+        v->is_int = 0;
+        v->d = (double)raw * s->scale + s->offset;
+    }
+}
+
+/* layout.SignalGroup.check for one value: lo <= v <= hi (NaN fails) */
+static inline int val_ok(const Sig *s, const Val *v)
+{
+    double x = v->is_int ? (double)v->i : v->d;
+    return s->minimum <= x && x <= s->maximum;
+}
+
+static inline PyObject *val_obj(const Val *v)
+{
+    return v->is_int ? PyLong_FromLongLong(v->i) : PyFloat_FromDouble(v->d);
+}
+
+/* CPython's float.__round__() without ndigits */
+static inline double py_round(double x)
+{
+    double r = round(x);
+    if (fabs(x - r) == 0.5)
+        r = 2.0 * round(x / 2.0);
+    return r;
+}
+
+/* CPython's float divmod (Objects/floatobject.c, _float_div_mod) */
+static void float_divmod(double vx, double wx, double *floordiv, double *mod)
+{
+    double div;
+    *mod = fmod(vx, wx);
+    div = (vx - *mod) / wx;
+    if (*mod) {
+        if ((wx < 0) != (*mod < 0)) {
+            *mod += wx;
+            div -= 1.0;
+        }
+    } else {
+        *mod = copysign(0.0, wx);
+    }
+    if (div) {
+        *floordiv = floor(div);
+        if (div - *floordiv > 0.5)
+            *floordiv += 1.0;
+    } else {
+        *floordiv = copysign(0.0, vx / wx);
+    }
+}
+
+/* a rounded double as a raw value within [raw_min, raw_max]; 0 if not */
+static inline int raw_from_double(const Sig *s, double r, long long *raw)
+{
+    if (!(r >= (double)s->raw_min && r <= (double)s->raw_max))     /* NaN fails too */
+        return 0;
+    *raw = (long long)r;
+    return 1;
+}
+
+/* layout.SignalGroup.pack for one signal: 0 and the bits ORed in, or 1 to decline (the reference then
+ * raises its own error or encodes a value of a type read here) */
+static int sig_pack(const Sig *s, PyObject *v, uint64_t *bits)
+{
+    long long raw;
+    if (s->is_float) {
+        unsigned char b[4];
+        if (!PyFloat_CheckExact(v))
+            return 1;
+        if (PyFloat_Pack4(PyFloat_AS_DOUBLE(v), (char *)b, 1) < 0) {      /* struct '<f': OverflowError */
+            PyErr_Clear();
+            return 1;
+        }
+        uint64_t r = (uint64_t)b[0] | ((uint64_t)b[1] << 8) | ((uint64_t)b[2] << 16) | ((uint64_t)b[3] << 24);
+        *bits |= (r & s->mask) << s->start;
+        return 0;
+    }
+    int is_int;
+    long long iv = 0;
+    double d = 0.0;
+    if (PyLong_CheckExact(v)) {
+        int of = 0;
+        iv = PyLong_AsLongLongAndOverflow(v, &of);
+        if (of || iv > (long long)TWO53 || iv < -(long long)TWO53)
+            return 1;
+        is_int = 1;
+    } else if (PyFloat_CheckExact(v)) {
+        d = PyFloat_AS_DOUBLE(v);
+        if (!isfinite(d))
+            return 1;
+        is_int = 0;
+    } else {
+        return 1;
+    }
+    if (s->kind == K_IDENT) {                           /* round(v) */
+        if (is_int) {
+            if (iv < s->raw_min || iv > s->raw_max)
+                return 1;
+            raw = iv;
+        } else if (!raw_from_double(s, py_round(d), &raw)) {
+            return 1;
+        }
+    } else if (s->kind == K_INTCONV) {                  /* q, m = divmod(v - offset, scale); round(q if m == 0 else (v - offset) / scale) */
+        if (s->iscale == 0)
+            return 1;
+        if (is_int) {
+            long long t = iv - s->ioffset;
+            if (t > (long long)TWO53 || t < -(long long)TWO53)
+                return 1;
+            long long q = t / s->iscale, m = t % s->iscale;
+            if (m != 0 && ((m < 0) != (s->iscale < 0))) {
+                m += s->iscale;
+                q -= 1;
+            }
+            if (m == 0) {
+                if (q < s->raw_min || q > s->raw_max)
+                    return 1;
+                raw = q;
+            } else if (!raw_from_double(s, py_round((double)t / (double)s->iscale), &raw)) {
+                return 1;
+            }
+        } else {
+            double t = d - s->offset, q, m;
+            float_divmod(t, s->scale, &q, &m);
+            if (!raw_from_double(s, py_round(m == 0 ? q : (d - s->offset) / s->scale), &raw))
+                return 1;
+        }
+    } else {                                            /* round((v - offset) / scale) */
+        double t;
+        if (is_int && s->offset_int) {
+            long long ti = iv - s->ioffset;             /* int - int, exact */
+            if (ti > (long long)TWO53 || ti < -(long long)TWO53)
+                return 1;
+            t = (double)ti;
+        } else {
+            t = (is_int ? (double)iv : d) - s->offset;
+        }
+        if (!raw_from_double(s, py_round(t / s->scale), &raw))
+            return 1;
+    }
+    *bits |= ((uint64_t)raw & s->mask) << s->start;
+    return 0;
+}
+
+/* MessageLayout.seal: counter and CRC added to the payload bits */
+static inline void seal(const Msg *m, uint64_t payload, long long counter, unsigned char *out)
+{
+    uint64_t w = payload | ((uint64_t)(counter & 0x0F) << (8 * m->counter_byte + m->counter_shift));
+    for (int i = 0; i < FRAME_LEN - 1; i++)
+        out[i] = (unsigned char)(w >> (8 * i));
+    out[FRAME_LEN - 1] = (unsigned char)e2e_crc(m->reg, out);
+}
+
+/* ------------------------------------------------------------------ slots of the Python objects */
+
+static int slot_offset(PyObject *type, const char *name, Py_ssize_t *off)
+{
+    PyObject *d = PyObject_GetAttrString(type, name);
+    if (d == NULL)
+        return -1;
+    if (!Py_IS_TYPE(d, &PyMemberDescr_Type) || ((PyMemberDescrObject *)d)->d_member->type != T_OBJECT_EX) {
+        Py_DECREF(d);
+        PyErr_Format(PyExc_TypeError, "_wirec: %s is not a __slots__ member", name);
+        return -1;
+    }
+    *off = ((PyMemberDescrObject *)d)->d_member->offset;
+    Py_DECREF(d);
+    return 0;
+}
+
+#define SLOT(obj, off) (*(PyObject **)((char *)(obj) + (off)))
+
+static PyObject *ONE;
+
+/* stats.<field> += by (RxStats' slots) */
+static int bump(PyObject *obj, Py_ssize_t off, long long by)
+{
+    PyObject *old = SLOT(obj, off);
+    if (old == NULL) {
+        PyErr_SetString(PyExc_AttributeError, "RxStats counter unset");
+        return -1;
+    }
+    PyObject *inc = by == 1 ? (Py_INCREF(ONE), ONE) : PyLong_FromLongLong(by);
+    if (inc == NULL)
+        return -1;
+    PyObject *nw = PyNumber_Add(old, inc);
+    Py_DECREF(inc);
+    if (nw == NULL)
+        return -1;
+    SLOT(obj, off) = nw;
+    Py_DECREF(old);
+    return 0;
+}
+
+/* ------------------------------------------------------------------ Receiver */
+
+typedef struct {
+    PyObject_HEAD
+    int nmsg;
+    Msg msgs[MAX_MSGS];
+    int last[MAX_MSGS];              /* -1: none yet (or after resync) */
+    int max_delta;
+    PyObject *stats;                 /* the RxStats */
+    Py_ssize_t off_frames_ok, off_samples_ok, off_lost;
+    PyObject *reject;                /* reject(code, fid, data, is_extended, dlc, a, b, c) -> Rejection */
+    /* SampleAssembler only */
+    int assemble;
+    PyTypeObject *sample_type;
+    Py_ssize_t sample_off[1 + MAX_FIELDS];
+    int nfields;
+    int field_msg[MAX_FIELDS], field_idx[MAX_FIELDS];    /* Sample field k: value field_idx of message field_msg */
+    int pend_msg, pend_c, pend_n;
+    PyObject *pend_vals[MAX_SIGS];
+} Receiver;
+
+static void pend_clear(Receiver *r)
+{
+    for (int i = 0; i < r->pend_n; i++)
+        Py_CLEAR(r->pend_vals[i]);
+    r->pend_n = 0;
+    r->pend_msg = -1;
+    r->pend_c = -1;
+}
+
+static int Receiver_traverse(Receiver *r, visitproc visit, void *arg)
+{
+    Py_VISIT(r->stats);
+    Py_VISIT(r->reject);
+    Py_VISIT(r->sample_type);
+    for (int i = 0; i < r->nmsg; i++)
+        Py_VISIT(r->msgs[i].layout);
+    for (int i = 0; i < r->pend_n; i++)
+        Py_VISIT(r->pend_vals[i]);
+    return 0;
+}
+
+static int Receiver_clear(Receiver *r)
+{
+    Py_CLEAR(r->stats);
+    Py_CLEAR(r->reject);
+    Py_CLEAR(r->sample_type);
+    for (int i = 0; i < r->nmsg; i++)
+        msg_clear(&r->msgs[i]);
+    r->nmsg = 0;
+    pend_clear(r);
+    return 0;
+}
+
+static void Receiver_dealloc(Receiver *r)
+{
+    PyObject_GC_UnTrack(r);
+    Receiver_clear(r);
+    Py_TYPE(r)->tp_free((PyObject *)r);
+}
+
+/* Receiver(messages, max_counter_delta, stats, reject[, Sample, fields])
+ * fields: ((message index, value index), ...) per Sample field after the counter */
+static int Receiver_init(Receiver *r, PyObject *args, PyObject *kw)
+{
+    PyObject *msgs, *stats, *reject, *sample = NULL, *fields = NULL;
+    int max_delta;
+    if (!PyArg_ParseTuple(args, "O!iOO|OO!", &PyTuple_Type, &msgs, &max_delta, &stats, &reject, &sample,
+                          &PyTuple_Type, &fields))
+        return -1;
+    if (!crc_set) {
+        PyErr_SetString(PyExc_RuntimeError, "_wirec: set_crc(table, xor_out) first");
+        return -1;
+    }
+    Receiver_clear(r);
+    Py_ssize_t n = PyTuple_GET_SIZE(msgs);
+    if (n < 1 || n > MAX_MSGS || max_delta < 1 || max_delta > MODULO - 2) {
+        PyErr_SetString(PyExc_ValueError, "_wirec: 1..8 messages and max_counter_delta 1..14");
+        return -1;
+    }
+    for (Py_ssize_t i = 0; i < n; i++) {
+        if (parse_msg(PyTuple_GET_ITEM(msgs, i), &r->msgs[i]) < 0) {
+            r->nmsg = (int)i;
+            return -1;
+        }
+        r->nmsg = (int)i + 1;
+        r->last[i] = -1;
+    }
+    r->max_delta = max_delta;
+    PyObject *st = (PyObject *)Py_TYPE(stats);
+    if (slot_offset(st, "frames_ok", &r->off_frames_ok) < 0 || slot_offset(st, "samples_ok", &r->off_samples_ok) < 0
+        || slot_offset(st, "lost_frames", &r->off_lost) < 0)
+        return -1;
+    Py_INCREF(stats);
+    r->stats = stats;
+    Py_INCREF(reject);
+    r->reject = reject;
+    r->pend_msg = -1;
+    r->pend_n = 0;
+    r->assemble = 0;
+    if (sample != NULL && sample != Py_None) {
+        if (!PyType_Check(sample) || fields == NULL || PyTuple_GET_SIZE(fields) > MAX_FIELDS) {
+            PyErr_SetString(PyExc_TypeError, "_wirec: Sample type and field map expected");
+            return -1;
+        }
+        PyObject *slots = PyObject_GetAttrString(sample, "__slots__");
+        if (slots == NULL)
+            return -1;
+        PyObject *seq = PySequence_Fast(slots, "__slots__");
+        Py_DECREF(slots);
+        if (seq == NULL)
+            return -1;
+        r->nfields = (int)PyTuple_GET_SIZE(fields);
+        if (PySequence_Fast_GET_SIZE(seq) != 1 + r->nfields) {
+            Py_DECREF(seq);
+            PyErr_SetString(PyExc_ValueError, "_wirec: the field map must cover every Sample field but the counter");
+            return -1;
+        }
+        for (int k = 0; k <= r->nfields; k++) {
+            const char *nm = PyUnicode_AsUTF8(PySequence_Fast_GET_ITEM(seq, k));
+            if (nm == NULL || slot_offset(sample, nm, &r->sample_off[k]) < 0) {
+                Py_DECREF(seq);
+                return -1;
+            }
+        }
+        Py_DECREF(seq);
+        for (int k = 0; k < r->nfields; k++) {
+            if (!PyArg_ParseTuple(PyTuple_GET_ITEM(fields, k), "ii", &r->field_msg[k], &r->field_idx[k]))
+                return -1;
+            if (r->field_msg[k] < 0 || r->field_msg[k] >= r->nmsg || r->field_idx[k] < 0
+                || r->field_idx[k] >= r->msgs[r->field_msg[k]].g.n) {
+                PyErr_SetString(PyExc_ValueError, "_wirec: field map outside the messages");
+                return -1;
+            }
+        }
+        Py_INCREF(sample);
+        r->sample_type = (PyTypeObject *)sample;
+        r->assemble = 1;
+    }
+    return 0;
+}
+
+static PyObject *call_reject(Receiver *r, int code, PyObject *const *frame, PyObject *a, PyObject *b, PyObject *c)
+{
+    PyObject *codeo = PyLong_FromLong(code);
+    if (codeo == NULL)
+        return NULL;
+    PyObject *args[8] = {codeo, frame[0], frame[1], frame[2], frame[3], a ? a : Py_None, b ? b : Py_None,
+                         c ? c : Py_None};
+    PyObject *res = PyObject_Vectorcall(r->reject, args, 8, NULL);
+    Py_DECREF(codeo);
+    return res;
+}
+
+static PyObject *reject_ints(Receiver *r, int code, PyObject *const *frame, long long a, long long b, long long c,
+                             int nints)
+{
+    PyObject *o[3] = {NULL, NULL, NULL};
+    long long v[3] = {a, b, c};
+    for (int i = 0; i < nints; i++)
+        if ((o[i] = PyLong_FromLongLong(v[i])) == NULL)
+            goto done;
+    PyObject *res = call_reject(r, code, frame, o[0], o[1], o[2]);
+    for (int i = 0; i < 3; i++)
+        Py_XDECREF(o[i]);
+    return res;
+done:
+    for (int i = 0; i < 3; i++)
+        Py_XDECREF(o[i]);
+    return NULL;
+}
+
+/* receivers._Receiver._check: -1 and *result set (a rejection, or NULL on error), or the message
+ * index with the counter and the decoded values in vals[] (new references) */
+static int check_frame(Receiver *r, PyObject *const *frame, int *counter, PyObject **vals, PyObject **result)
+{
+    PyObject *fid = frame[0], *data = frame[1], *ext = frame[2], *dlc = frame[3];
+    *result = NULL;
+    if (!PyLong_CheckExact(fid) || !PyBool_Check(ext) || !(PyBytes_Check(data) || PyByteArray_Check(data))
+        || (dlc != Py_None && !PyLong_CheckExact(dlc))) {
+        *result = call_reject(r, R_MALFORMED, frame, NULL, NULL, NULL);
+        return -1;
+    }
+    int of = 0;
+    long long id = PyLong_AsLongLongAndOverflow(fid, &of);
+    int k = -1;
+    if (!of)
+        for (int i = 0; i < r->nmsg; i++)
+            if (r->msgs[i].fid == id) {
+                k = i;
+                break;
+            }
+    if (k < 0 || ext == Py_True) {
+        *result = call_reject(r, R_UNKNOWN_ID, frame, NULL, NULL, NULL);
+        return -1;
+    }
+    const Msg *m = &r->msgs[k];
+    Py_ssize_t n = PyBytes_Check(data) ? PyBytes_GET_SIZE(data) : PyByteArray_GET_SIZE(data);
+    int dlc_ok = 1;
+    if (dlc != Py_None) {
+        long long dv = PyLong_AsLongLongAndOverflow(dlc, &of);
+        dlc_ok = !of && dv == FRAME_LEN;
+    }
+    if (n != FRAME_LEN || !dlc_ok) {
+        *result = call_reject(r, R_WRONG_DLC, frame, NULL, NULL, NULL);
+        return -1;
+    }
+    const unsigned char *d = (const unsigned char *)(PyBytes_Check(data) ? PyBytes_AS_STRING(data)
+                                                                           : PyByteArray_AS_STRING(data));
+    if (e2e_crc(m->reg, d) != d[m->crc_byte]) {
+        *result = call_reject(r, R_BAD_CRC, frame, NULL, NULL, NULL);
+        return -1;
+    }
+    int c = (d[m->counter_byte] >> m->counter_shift) & 0x0F;
+    int last = r->last[k];
+    if (last >= 0) {
+        int delta = ((c - last) % MODULO + MODULO) % MODULO;
+        if (delta == 0) {
+            *result = reject_ints(r, R_REPEATED, frame, c, 0, 0, 1);
+            return -1;
+        }
+        if (delta > 1) {
+            if (bump(r->stats, r->off_lost, delta - 1) < 0)
+                return -1;
+            if (delta > r->max_delta) {
+                r->last[k] = c;
+                *result = reject_ints(r, R_JUMP, frame, last, c, delta, 3);
+                return -1;
+            }
+        }
+    }
+    r->last[k] = c;
+    uint64_t u = le64(d);
+    const Group *g = &m->g;
+    for (int i = 0; i < g->n; i++) {
+        Val v;
+        sig_decode(&g->s[i], d, u, &v);
+        vals[i] = val_obj(&v);
+        if (vals[i] == NULL || !val_ok(&g->s[i], &v)) {
+            if (vals[i] != NULL) {
+                PyObject *ci = PyLong_FromLong(c), *bi = PyLong_FromLong(i);
+                if (ci != NULL && bi != NULL)
+                    *result = call_reject(r, R_IMPLAUSIBLE, frame, ci, bi, vals[i]);
+                Py_XDECREF(ci);
+                Py_XDECREF(bi);
+            }
+            for (int j = 0; j <= i; j++)
+                Py_CLEAR(vals[j]);
+            return -1;
+        }
+    }
+    *counter = c;
+    return k;
+}
+
+static int parse_frame(PyObject *const *args, Py_ssize_t nargs, PyObject *kwnames, PyObject **frame)
+{
+    static const char *names[4] = {"arbitration_id", "data", "is_extended", "dlc"};
+    frame[2] = Py_False;
+    frame[3] = Py_None;
+    frame[0] = frame[1] = NULL;
+    if (nargs > 4) {
+        PyErr_Format(PyExc_TypeError, "feed() takes from 2 to 4 positional arguments but %zd were given", nargs);
+        return -1;
+    }
+    for (Py_ssize_t i = 0; i < nargs; i++)
+        frame[i] = args[i];
+    if (kwnames != NULL) {
+        for (Py_ssize_t j = 0; j < PyTuple_GET_SIZE(kwnames); j++) {
+            PyObject *key = PyTuple_GET_ITEM(kwnames, j);
+            int found = -1;
+            for (int i = 0; i < 4; i++)
+                if (PyUnicode_CompareWithASCIIString(key, names[i]) == 0)
+                    found = i;
+            if (found < 0) {
+                PyErr_Format(PyExc_TypeError, "feed() got an unexpected keyword argument '%U'", key);
+                return -1;
+            }
+            if (found < nargs) {
+                PyErr_Format(PyExc_TypeError, "feed() got multiple values for argument '%s'", names[found]);
+                return -1;
+            }
+            frame[found] = args[nargs + j];
+        }
+    }
+    if (frame[0] == NULL || frame[1] == NULL) {
+        PyErr_Format(PyExc_TypeError, "feed() missing required argument '%s'", frame[0] == NULL ? names[0] : names[1]);
+        return -1;
+    }
+    return 0;
+}
+
+/* check(arbitration_id, data, is_extended=False, dlc=None) -> (layout, counter, values) or a Rejection */
+static PyObject *Receiver_check(Receiver *r, PyObject *const *args, Py_ssize_t nargs, PyObject *kwnames)
+{
+    PyObject *frame[4], *vals[MAX_SIGS], *res;
+    int c;
+    if (parse_frame(args, nargs, kwnames, frame) < 0)
+        return NULL;
+    int k = check_frame(r, frame, &c, vals, &res);
+    if (k < 0)
+        return res;
+    int n = r->msgs[k].g.n;
+    PyObject *t = PyTuple_New(n);
+    if (t == NULL) {
+        for (int i = 0; i < n; i++)
+            Py_DECREF(vals[i]);
+        return NULL;
+    }
+    for (int i = 0; i < n; i++)
+        PyTuple_SET_ITEM(t, i, vals[i]);
+    return Py_BuildValue("OiN", r->msgs[k].layout, c, t);
+}
+
+/* SampleAssembler.feed */
+static PyObject *Receiver_feed(Receiver *r, PyObject *const *args, Py_ssize_t nargs, PyObject *kwnames)
+{
+    PyObject *frame[4], *vals[MAX_SIGS], *res;
+    int c;
+    if (!r->assemble) {
+        PyErr_SetString(PyExc_TypeError, "_wirec: this receiver does not assemble samples");
+        return NULL;
+    }
+    if (parse_frame(args, nargs, kwnames, frame) < 0)
+        return NULL;
+    int k = check_frame(r, frame, &c, vals, &res);
+    if (k < 0)
+        return res;
+    int n = r->msgs[k].g.n;
+    if (bump(r->stats, r->off_frames_ok, 1) < 0)
+        goto fail;
+    if (r->pend_msg >= 0 && r->pend_c == c && r->pend_msg != k) {
+        PyObject *o = r->sample_type->tp_alloc(r->sample_type, 0);
+        if (o == NULL)
+            goto fail;
+        SLOT(o, r->sample_off[0]) = PyLong_FromLong(c);
+        for (int f = 0; f < r->nfields; f++) {
+            PyObject *v = r->field_msg[f] == k ? vals[r->field_idx[f]] : r->pend_vals[r->field_idx[f]];
+            Py_INCREF(v);
+            SLOT(o, r->sample_off[1 + f]) = v;
+        }
+        pend_clear(r);
+        for (int i = 0; i < n; i++)
+            Py_DECREF(vals[i]);
+        if (SLOT(o, r->sample_off[0]) == NULL || bump(r->stats, r->off_samples_ok, 1) < 0) {
+            Py_DECREF(o);
+            return NULL;
+        }
+        return o;
+    }
+    int p_msg = r->pend_msg, p_c = r->pend_c;
+    pend_clear(r);
+    for (int i = 0; i < n; i++)
+        r->pend_vals[i] = vals[i];        /* the references move into the pending half */
+    r->pend_n = n;
+    r->pend_msg = k;
+    r->pend_c = c;
+    if (p_msg < 0)
+        Py_RETURN_NONE;
+    PyObject *ci = PyLong_FromLong(c), *pc = PyLong_FromLong(p_c);
+    res = (ci != NULL && pc != NULL) ? call_reject(r, R_INCOMPLETE, frame, ci, r->msgs[p_msg].fid_obj, pc) : NULL;
+    Py_XDECREF(ci);
+    Py_XDECREF(pc);
+    return res;
+fail:
+    for (int i = 0; i < n; i++)
+        Py_DECREF(vals[i]);
+    return NULL;
+}
+
+static PyObject *Receiver_resync(Receiver *r, PyObject *noargs)
+{
+    for (int i = 0; i < r->nmsg; i++)
+        r->last[i] = -1;
+    pend_clear(r);
+    Py_RETURN_NONE;
+}
+
+/* last() -> {frame id: counter or None} */
+static PyObject *Receiver_get_last(Receiver *r, PyObject *noargs)
+{
+    PyObject *d = PyDict_New();
+    for (int i = 0; d != NULL && i < r->nmsg; i++) {
+        PyObject *v = r->last[i] < 0 ? (Py_INCREF(Py_None), Py_None) : PyLong_FromLong(r->last[i]);
+        if (v == NULL || PyDict_SetItem(d, r->msgs[i].fid_obj, v) < 0) {
+            Py_XDECREF(v);
+            Py_DECREF(d);
+            return NULL;
+        }
+        Py_DECREF(v);
+    }
+    return d;
+}
+
+/* set_last({frame id: counter or None}) */
+static PyObject *Receiver_set_last(Receiver *r, PyObject *d)
+{
+    int nw[MAX_MSGS];
+    for (int i = 0; i < r->nmsg; i++) {
+        PyObject *v = PyObject_GetItem(d, r->msgs[i].fid_obj);
+        if (v == NULL)
+            return NULL;
+        long c = v == Py_None ? -1 : PyLong_AsLong(v);
+        Py_DECREF(v);
+        if (c == -1 && PyErr_Occurred())
+            return NULL;
+        if (c < -1 || c >= MODULO) {
+            PyErr_SetString(PyExc_ValueError, "counter must be None or 0..15");
+            return NULL;
+        }
+        nw[i] = (int)c;
+    }
+    memcpy(r->last, nw, sizeof(int) * r->nmsg);
+    Py_RETURN_NONE;
+}
+
+/* pending() -> (frame id, counter, values) or None */
+static PyObject *Receiver_pending(Receiver *r, PyObject *noargs)
+{
+    if (r->pend_msg < 0)
+        Py_RETURN_NONE;
+    PyObject *t = PyTuple_New(r->pend_n);
+    if (t == NULL)
+        return NULL;
+    for (int i = 0; i < r->pend_n; i++) {
+        Py_INCREF(r->pend_vals[i]);
+        PyTuple_SET_ITEM(t, i, r->pend_vals[i]);
+    }
+    return Py_BuildValue("OiN", r->msgs[r->pend_msg].fid_obj, r->pend_c, t);
+}
+
+static PyMethodDef Receiver_methods[] = {
+    {"check", (PyCFunction)(void (*)(void))Receiver_check, METH_FASTCALL | METH_KEYWORDS,
+     "check(arbitration_id, data, is_extended=False, dlc=None) -> (layout, counter, values) or Rejection"},
+    {"feed", (PyCFunction)(void (*)(void))Receiver_feed, METH_FASTCALL | METH_KEYWORDS,
+     "feed(arbitration_id, data, is_extended=False, dlc=None) -> Sample, None or Rejection"},
+    {"resync", (PyCFunction)Receiver_resync, METH_NOARGS, "forget the counters and the pending half"},
+    {"last", (PyCFunction)Receiver_get_last, METH_NOARGS, "{frame id: last counter or None}"},
+    {"set_last", (PyCFunction)Receiver_set_last, METH_O, "set the last counters"},
+    {"pending", (PyCFunction)Receiver_pending, METH_NOARGS, "(frame id, counter, values) or None"},
+    {NULL}
+};
+
+static PyTypeObject ReceiverType = {
+    PyVarObject_HEAD_INIT(NULL, 0)
+    .tp_name = "mrd.wire._wirec.Receiver",
+    .tp_basicsize = sizeof(Receiver),
+    .tp_flags = Py_TPFLAGS_DEFAULT | Py_TPFLAGS_HAVE_GC,
+    .tp_doc = "the receive checks of mrd.wire.receivers from the DBC's tables",
+    .tp_new = PyType_GenericNew,
+    .tp_init = (initproc)Receiver_init,
+    .tp_dealloc = (destructor)Receiver_dealloc,
+    .tp_traverse = (traverseproc)Receiver_traverse,
+    .tp_clear = (inquiry)Receiver_clear,
+    .tp_methods = Receiver_methods,
+};
+
+/* ------------------------------------------------------------------ Encoder */
+
+typedef struct {
+    PyObject_HEAD
+    int nmsg;
+    Msg msgs[MAX_MSGS];
+    /* encode_command */
+    int cmd_msg;
+    int cmd_pos[3];                  /* value index of current_a, mode, echo_counter */
+    PyObject *counters, *cmd_key;    /* Codec._tx_counters and the command's name */
+    PyObject *cmd_slow;              /* the reference Codec.encode_command (bound) */
+    /* encode_sample */
+    int sensor_msg[2];
+    PyObject *sensor_attrs[2];       /* per message, per signal: the Sample attribute name */
+    PyObject *counter_attr;
+    PyObject *sample_slow;
+} Encoder;
+
+static int Encoder_traverse(Encoder *e, visitproc visit, void *arg)
+{
+    Py_VISIT(e->counters);
+    Py_VISIT(e->cmd_slow);
+    Py_VISIT(e->sample_slow);
+    for (int i = 0; i < e->nmsg; i++)
+        Py_VISIT(e->msgs[i].layout);
+    return 0;
+}
+
+static int Encoder_clear(Encoder *e)
+{
+    Py_CLEAR(e->counters);
+    Py_CLEAR(e->cmd_key);
+    Py_CLEAR(e->cmd_slow);
+    Py_CLEAR(e->sensor_attrs[0]);
+    Py_CLEAR(e->sensor_attrs[1]);
+    Py_CLEAR(e->counter_attr);
+    Py_CLEAR(e->sample_slow);
+    for (int i = 0; i < e->nmsg; i++)
+        msg_clear(&e->msgs[i]);
+    e->nmsg = 0;
+    return 0;
+}
+
+static void Encoder_dealloc(Encoder *e)
+{
+    PyObject_GC_UnTrack(e);
+    Encoder_clear(e);
+    Py_TYPE(e)->tp_free((PyObject *)e);
+}
+
+/* Encoder(messages, cmd_msg, (i_current, i_mode, i_echo), counters, cmd_key, cmd_slow,
+ *         (damper_msg, body_msg), (damper attrs), (body attrs), sample_slow) */
+static int Encoder_init(Encoder *e, PyObject *args, PyObject *kw)
+{
+    PyObject *msgs, *counters, *cmd_key, *cmd_slow, *dattrs, *battrs, *sample_slow;
+    int cm, p0, p1, p2, dm, bm;
+    if (!PyArg_ParseTuple(args, "O!i(iii)O!UO(ii)O!O!O", &PyTuple_Type, &msgs, &cm, &p0, &p1, &p2,
+                          &PyDict_Type, &counters, &cmd_key, &cmd_slow, &dm, &bm, &PyTuple_Type, &dattrs,
+                          &PyTuple_Type, &battrs, &sample_slow))
+        return -1;
+    if (!crc_set) {
+        PyErr_SetString(PyExc_RuntimeError, "_wirec: set_crc(table, xor_out) first");
+        return -1;
+    }
+    Encoder_clear(e);
+    Py_ssize_t n = PyTuple_GET_SIZE(msgs);
+    if (n < 1 || n > MAX_MSGS) {
+        PyErr_SetString(PyExc_ValueError, "_wirec: 1..8 messages");
+        return -1;
+    }
+    for (Py_ssize_t i = 0; i < n; i++) {
+        if (parse_msg(PyTuple_GET_ITEM(msgs, i), &e->msgs[i]) < 0) {
+            e->nmsg = (int)i;
+            return -1;
+        }
+        e->nmsg = (int)i + 1;
+    }
+    if (cm < 0 || cm >= n || dm < 0 || dm >= n || bm < 0 || bm >= n || e->msgs[cm].g.n != 3
+        || p0 < 0 || p0 > 2 || p1 < 0 || p1 > 2 || p2 < 0 || p2 > 2 || p0 == p1 || p1 == p2 || p0 == p2
+        || PyTuple_GET_SIZE(dattrs) != e->msgs[dm].g.n || PyTuple_GET_SIZE(battrs) != e->msgs[bm].g.n) {
+        PyErr_SetString(PyExc_ValueError, "_wirec: encoder maps do not fit the messages");
+        return -1;
+    }
+    e->cmd_msg = cm;
+    e->cmd_pos[0] = p0;
+    e->cmd_pos[1] = p1;
+    e->cmd_pos[2] = p2;
+    e->sensor_msg[0] = dm;
+    e->sensor_msg[1] = bm;
+    Py_INCREF(counters);
+    e->counters = counters;
+    Py_INCREF(cmd_key);
+    e->cmd_key = cmd_key;
+    Py_INCREF(cmd_slow);
+    e->cmd_slow = cmd_slow;
+    Py_INCREF(dattrs);
+    e->sensor_attrs[0] = dattrs;
+    Py_INCREF(battrs);
+    e->sensor_attrs[1] = battrs;
+    Py_INCREF(sample_slow);
+    e->sample_slow = sample_slow;
+    e->counter_attr = PyUnicode_InternFromString("counter");
+    return e->counter_attr == NULL ? -1 : 0;
+}
+
+static PyObject *frame_tuple(const Msg *m, const unsigned char *out)
+{
+    PyObject *b = PyBytes_FromStringAndSize((const char *)out, FRAME_LEN);
+    if (b == NULL)
+        return NULL;
+    PyObject *t = PyTuple_New(2);
+    if (t == NULL) {
+        Py_DECREF(b);
+        return NULL;
+    }
+    Py_INCREF(m->fid_obj);
+    PyTuple_SET_ITEM(t, 0, m->fid_obj);
+    PyTuple_SET_ITEM(t, 1, b);
+    return t;
+}
+
+/* Codec.encode_command(current_a, mode, echo_counter) */
+static PyObject *Encoder_command(Encoder *e, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (nargs != 3)
+        return PyObject_Vectorcall(e->cmd_slow, args, nargs, NULL);
+    PyObject *mode = PyNumber_Long(args[1]);                 /* int(mode), first, as in the reference */
+    if (mode == NULL)
+        return NULL;
+    PyObject *vals[3];
+    vals[e->cmd_pos[0]] = args[0];
+    vals[e->cmd_pos[1]] = mode;
+    vals[e->cmd_pos[2]] = args[2];
+    const Msg *m = &e->msgs[e->cmd_msg];
+    uint64_t bits = 0;
+    for (int i = 0; i < 3; i++)
+        if (sig_pack(&m->g.s[i], vals[i], &bits)) {
+            PyObject *slow_args[3] = {args[0], mode, args[2]};
+            PyObject *res = PyObject_Vectorcall(e->cmd_slow, slow_args, 3, NULL);
+            Py_DECREF(mode);
+            return res;
+        }
+    Py_DECREF(mode);
+    PyObject *co = PyDict_GetItemWithError(e->counters, e->cmd_key);     /* next_counter(CURRENT_COMMAND) */
+    if (co == NULL) {
+        if (!PyErr_Occurred())
+            PyErr_SetObject(PyExc_KeyError, e->cmd_key);
+        return NULL;
+    }
+    if (!PyLong_CheckExact(co))
+        return PyObject_Vectorcall(e->cmd_slow, args, 3, NULL);
+    long c = PyLong_AsLong(co);
+    if (c == -1 && PyErr_Occurred())
+        return NULL;
+    PyObject *nxt = PyLong_FromLong(((c + 1) % MODULO + MODULO) % MODULO);
+    if (nxt == NULL || PyDict_SetItem(e->counters, e->cmd_key, nxt) < 0) {
+        Py_XDECREF(nxt);
+        return NULL;
+    }
+    Py_DECREF(nxt);
+    unsigned char out[FRAME_LEN];
+    seal(m, bits, c, out);
+    return frame_tuple(m, out);
+}
+
+/* Codec.encode_sample(sample) */
+static PyObject *Encoder_sample(Encoder *e, PyObject *sample)
+{
+    PyObject *co = PyObject_GetAttr(sample, e->counter_attr);
+    if (co == NULL) {
+        PyErr_Clear();
+        return PyObject_CallOneArg(e->sample_slow, sample);
+    }
+    int of = 0;
+    long long c = PyLong_CheckExact(co) ? PyLong_AsLongLongAndOverflow(co, &of) : -1;
+    Py_DECREF(co);
+    if (of || c < 0 || c >= MODULO)
+        return PyObject_CallOneArg(e->sample_slow, sample);
+    unsigned char out[2][FRAME_LEN];
+    for (int j = 0; j < 2; j++) {
+        const Msg *m = &e->msgs[e->sensor_msg[j]];
+        PyObject *names = e->sensor_attrs[j];
+        uint64_t bits = 0;
+        for (int i = 0; i < m->g.n; i++) {
+            PyObject *v = PyObject_GetAttr(sample, PyTuple_GET_ITEM(names, i));
+            int declined = v == NULL || sig_pack(&m->g.s[i], v, &bits);
+            Py_XDECREF(v);
+            if (declined) {
+                PyErr_Clear();
+                return PyObject_CallOneArg(e->sample_slow, sample);
+            }
+        }
+        seal(m, bits, c, out[j]);
+    }
+    PyObject *a = frame_tuple(&e->msgs[e->sensor_msg[0]], out[0]);
+    PyObject *b = a ? frame_tuple(&e->msgs[e->sensor_msg[1]], out[1]) : NULL;
+    PyObject *l = b ? PyList_New(2) : NULL;
+    if (l == NULL) {
+        Py_XDECREF(a);
+        Py_XDECREF(b);
+        return NULL;
+    }
+    PyList_SET_ITEM(l, 0, a);
+    PyList_SET_ITEM(l, 1, b);
+    return l;
+}
+
+static PyMethodDef Encoder_methods[] = {
+    {"encode_command", (PyCFunction)(void (*)(void))Encoder_command, METH_FASTCALL,
+     "encode_command(current_a, mode, echo_counter) -> (frame id, data)"},
+    {"encode_sample", (PyCFunction)Encoder_sample, METH_O, "encode_sample(sample) -> [(id, data), (id, data)]"},
+    {NULL}
+};
+
+static PyTypeObject EncoderType = {
+    PyVarObject_HEAD_INIT(NULL, 0)
+    .tp_name = "mrd.wire._wirec.Encoder",
+    .tp_basicsize = sizeof(Encoder),
+    .tp_flags = Py_TPFLAGS_DEFAULT | Py_TPFLAGS_HAVE_GC,
+    .tp_doc = "the hot encoders of mrd.wire.codec.Codec from the DBC's tables",
+    .tp_new = PyType_GenericNew,
+    .tp_init = (initproc)Encoder_init,
+    .tp_dealloc = (destructor)Encoder_dealloc,
+    .tp_traverse = (traverseproc)Encoder_traverse,
+    .tp_clear = (inquiry)Encoder_clear,
+    .tp_methods = Encoder_methods,
+};
+
+/* ------------------------------------------------------------------ module */
+
+/* set_crc(table of 256 ints, xor_out): mrd.wire.crc's table */
+static PyObject *m_set_crc(PyObject *self, PyObject *args)
+{
+    PyObject *table;
+    unsigned xo;
+    if (!PyArg_ParseTuple(args, "OI", &table, &xo))
+        return NULL;
+    PyObject *seq = PySequence_Fast(table, "CRC table must be a sequence");
+    if (seq == NULL)
+        return NULL;
+    if (PySequence_Fast_GET_SIZE(seq) != 256 || xo > 255) {
+        Py_DECREF(seq);
+        PyErr_SetString(PyExc_ValueError, "CRC table of 256 bytes and an 8-bit final XOR expected");
+        return NULL;
+    }
+    for (int i = 0; i < 256; i++) {
+        long v = PyLong_AsLong(PySequence_Fast_GET_ITEM(seq, i));
+        if ((v == -1 && PyErr_Occurred()) || v < 0 || v > 255) {
+            Py_DECREF(seq);
+            if (!PyErr_Occurred())
+                PyErr_SetString(PyExc_ValueError, "CRC table entries must be bytes");
+            return NULL;
+        }
+        CRC_T[i] = (unsigned char)v;
+    }
+    Py_DECREF(seq);
+    CRC_XOR_OUT = xo;
+    crc_set = 1;
+    Py_RETURN_NONE;
+}
+
+static PyMethodDef module_methods[] = {
+    {"set_crc", m_set_crc, METH_VARARGS, "set_crc(table, xor_out): the CRC of mrd.wire.crc"},
+    {NULL}
+};
+
+static struct PyModuleDef moduledef = {
+    PyModuleDef_HEAD_INIT, "_wirec", "the compiled twin of the codec's check and pack (mrd/wire/compiled.py)", -1,
+    module_methods,
+};
+
+PyMODINIT_FUNC PyInit__wirec(void)
+{
+    if (PyType_Ready(&ReceiverType) < 0 || PyType_Ready(&EncoderType) < 0)
+        return NULL;
+    PyObject *m = PyModule_Create(&moduledef);
+    if (m == NULL)
+        return NULL;
+    ONE = PyLong_FromLong(1);
+    Py_INCREF(&ReceiverType);
+    PyModule_AddObject(m, "Receiver", (PyObject *)&ReceiverType);
+    Py_INCREF(&EncoderType);
+    PyModule_AddObject(m, "Encoder", (PyObject *)&EncoderType);
+#ifdef WIREC_SOURCE_SHA256
+    PyModule_AddStringConstant(m, "SOURCE_SHA256", WIREC_SOURCE_SHA256);
+#else
+    PyModule_AddStringConstant(m, "SOURCE_SHA256", "");
+#endif
+    return m;
+}
