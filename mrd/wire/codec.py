@@ -23,6 +23,12 @@ pending half) at once, for callers that know a silence happened (the controller 
 so that a first half pending at the moment its timeout expires is not lost).
 
 All public values are SI: m, m/s, N, A.
+
+Backends (issue 17, docs/backend.md): `Codec(backend=...)`, python|compiled|None (the default: compiled when
+built, MRD_BACKEND sets it; "auto" is None), as `cores.twin` and through the same `mrd.backend` rules. On
+`compiled` the receivers' checks and the hot encoders (`encode_command`, `encode_sample`) run in
+`mrd.wire._wirec` (mrd/wire/compiled.py), fed with the tables this module compiles from the DBC; this
+module's Python stays the reference. `codec.backend` says which one runs.
 """
 from __future__ import annotations
 
@@ -59,8 +65,17 @@ class Codec:
     frames use the sample's counter instead. Not thread-safe (one Codec per sending thread).
     """
 
-    def __init__(self, dbc_path: str | os.PathLike | None = None) -> None:
+    def __init__(self, dbc_path: str | os.PathLike | None = None, backend: str | None = None,
+                 stderr=None) -> None:
+        """`backend`: python, compiled, or None / "auto" for the default (mrd.backend.select; `stderr`
+        receives the once-said fallback notice, None: sys.stderr). An explicit `compiled` that is not built
+        is a mrd.backend.BackendError."""
         import cantools  # imported here so that importing the module stays cheap
+        import sys
+
+        from mrd.wire import compiled
+
+        self.backend = compiled.select(backend, sys.stderr if stderr is None else stderr)
 
         path = Path(dbc_path) if dbc_path is not None else default_dbc_path()
         if not path.is_file():
@@ -106,6 +121,14 @@ class Codec:
         self._tx_counters: dict[str, int] = {n: 0 for n in MESSAGE_NAMES}
         self._status_slot_order = tuple(sorted(self.status_slots))
         self._status_slot_next = 0
+        self._wire_tables: dict = {}
+        self.backend_note: str | None = None      # why the compiled backend was not used for this DBC
+        if self.backend == "compiled":
+            self._wire_tables, self.backend_note = compiled.tables_of(self)
+            if self.backend_note is None:
+                compiled.install_encoders(self, self._wire_tables)
+            else:
+                self.backend = "python"
 
     def signal_range(self, message: str, signal: str) -> tuple[float, float, str]:
         """(minimum, maximum, unit) of a signal: its plausibility range intersected with what its raw
@@ -244,9 +267,15 @@ class Codec:
 
     # -- receivers -----------------------------------------------------------------------------
     def sample_assembler(self, max_counter_delta: int = 1) -> SampleAssembler:
+        if self.backend == "compiled":
+            from mrd.wire.compiled import CompiledSampleAssembler
+            return CompiledSampleAssembler(self, max_counter_delta)
         return SampleAssembler(self, max_counter_delta)
 
     def command_decoder(self, max_counter_delta: int = 1) -> CommandDecoder:
+        if self.backend == "compiled":
+            from mrd.wire.compiled import CompiledCommandDecoder
+            return CompiledCommandDecoder(self, max_counter_delta)
         return CommandDecoder(self, max_counter_delta)
 
 

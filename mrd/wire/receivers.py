@@ -44,40 +44,58 @@ class _Receiver:
         """-> (layout, counter, plain values) or Rejection."""
         if type(fid) is not int or type(is_extended) is not bool or not isinstance(data, (bytes, bytearray)) \
                 or (dlc is not None and type(dlc) is not int):
-            return self._reject(Reason.MALFORMED, f"malformed frame: arbitration_id {fid!r}, "
-                                f"is_extended {is_extended!r}, dlc {dlc!r}, data {type(data).__name__} "
-                                "(the ID and DLC must be integers, the data bytes)", -1)
+            return self._malformed(fid, data, is_extended, dlc)
         lay = self._layouts.get(fid)
         if lay is None or is_extended:
-            kind = "extended" if is_extended else "standard"
-            return self._reject(Reason.UNKNOWN_ID, f"unexpected {kind} ID 0x{fid:X}: this receiver "
-                                f"accepts {self._accepts}", fid)
+            return self._unknown_id(fid, is_extended)
         n = len(data)
         if n != FRAME_LENGTH or (dlc is not None and dlc != FRAME_LENGTH):
-            return self._reject(Reason.WRONG_DLC, f"{lay.name} 0x{fid:X}: DLC {dlc if dlc is not None else n}"
-                                f" with {n} data bytes, expected {FRAME_LENGTH}", fid)
+            return self._wrong_dlc(lay, fid, n, dlc)
         if e2e_crc_from_register(lay.register, data) != data[lay.crc_byte]:
-            return self._reject(Reason.BAD_CRC, f"{lay.name} 0x{fid:X}: CRC 0x{data[lay.crc_byte]:02X}"
-                                f" does not match the data (data ID 0x{lay.data_id:04X})", fid)
+            return self._bad_crc(lay, fid, data)
         c = (data[lay.counter_byte] >> lay.counter_shift) & 0x0F
         last = self._last[fid]
         if last is not None:
             delta = (c - last) % COUNTER_MODULO
             if delta == 0:
-                return self._reject(Reason.REPEATED_COUNTER,
-                                    f"{lay.name} 0x{fid:X}: counter {c} repeated", fid, c)
+                return self._repeated(lay, fid, c)
             if delta > 1:
                 self.stats.lost_frames += delta - 1
                 if delta > self.max_counter_delta:
                     self._last[fid] = c
-                    return self._reject(Reason.COUNTER_JUMP, f"{lay.name} 0x{fid:X}: counter jumped "
-                                        f"{last} -> {c} ({delta - 1} frame(s) missing)", fid, c)
+                    return self._jump(lay, fid, last, c, delta)
         self._last[fid] = c
         values = lay.plain.physical(data)
         bad = lay.plain.check(values)
         if bad >= 0:
             return self._implausible(lay, lay.plain, bad, values[bad], c)
         return lay, c, values
+
+    # the rejections, counted and worded (shared with the compiled twin, mrd/wire/compiled.py)
+    def _malformed(self, fid, data, is_extended, dlc) -> Rejection:
+        return self._reject(Reason.MALFORMED, f"malformed frame: arbitration_id {fid!r}, "
+                            f"is_extended {is_extended!r}, dlc {dlc!r}, data {type(data).__name__} "
+                            "(the ID and DLC must be integers, the data bytes)", -1)
+
+    def _unknown_id(self, fid: int, is_extended: bool) -> Rejection:
+        kind = "extended" if is_extended else "standard"
+        return self._reject(Reason.UNKNOWN_ID, f"unexpected {kind} ID 0x{fid:X}: this receiver "
+                            f"accepts {self._accepts}", fid)
+
+    def _wrong_dlc(self, lay: MessageLayout, fid: int, n: int, dlc: int | None) -> Rejection:
+        return self._reject(Reason.WRONG_DLC, f"{lay.name} 0x{fid:X}: DLC {dlc if dlc is not None else n}"
+                            f" with {n} data bytes, expected {FRAME_LENGTH}", fid)
+
+    def _bad_crc(self, lay: MessageLayout, fid: int, data) -> Rejection:
+        return self._reject(Reason.BAD_CRC, f"{lay.name} 0x{fid:X}: CRC 0x{data[lay.crc_byte]:02X}"
+                            f" does not match the data (data ID 0x{lay.data_id:04X})", fid)
+
+    def _repeated(self, lay: MessageLayout, fid: int, c: int) -> Rejection:
+        return self._reject(Reason.REPEATED_COUNTER, f"{lay.name} 0x{fid:X}: counter {c} repeated", fid, c)
+
+    def _jump(self, lay: MessageLayout, fid: int, last: int, c: int, delta: int) -> Rejection:
+        return self._reject(Reason.COUNTER_JUMP, f"{lay.name} 0x{fid:X}: counter jumped "
+                            f"{last} -> {c} ({delta - 1} frame(s) missing)", fid, c)
 
     def _implausible(self, lay: MessageLayout, group: SignalGroup, i: int, v: Any, c: int) -> Rejection:
         s = group.signals[i]
@@ -147,9 +165,12 @@ class SampleAssembler(_Receiver):
         self._pending = (arbitration_id, c, values)
         if p is None:
             return None
-        other = BODY_SENSORS if p[0] == self._damper_id else DAMPER_SENSORS
-        return self._reject(Reason.INCOMPLETE_SAMPLE, f"sample {p[1]}: {self._names[p[0]]} without "
-                            f"{other} (next: {self._names[arbitration_id]} counter {c})", p[0], p[1])
+        return self._incomplete(p[0], p[1], arbitration_id, c)
+
+    def _incomplete(self, p_fid: int, p_counter: int, fid: int, c: int) -> Rejection:
+        other = BODY_SENSORS if p_fid == self._damper_id else DAMPER_SENSORS
+        return self._reject(Reason.INCOMPLETE_SAMPLE, f"sample {p_counter}: {self._names[p_fid]} without "
+                            f"{other} (next: {self._names[fid]} counter {c})", p_fid, p_counter)
 
     def feed_message(self, msg: Any) -> Sample | Rejection | None:
         """`feed()` for a can.Message (or anything with those attributes)."""
