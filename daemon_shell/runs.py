@@ -141,9 +141,10 @@ def daemon_params(log_name: str, fifo_priority: int) -> list[Param]:
               "the loop"),
         Param("realtime.switch_interval_us", float, 100.0, "us", "sys.setswitchinterval: the longest a thread waking "
               "from recv() waits for the GIL the log writer thread holds", min=5.0, max=5000.0),
-        Param("core.backend", str, "auto", "", "hot path: auto (the compiled twin when built, else pure Python, said "
-              "once on stderr), compiled (an error when not built) or python (the reference); the same bits either "
-              "way (cores/twin.py, docs/backend.md); --backend sets it", choices=("auto", "compiled", "python")),
+        Param("core.backend", str, "auto", "", "hot path (the core or plant and the frame codec): auto (the "
+              "compiled twins when built, else pure Python, said once on stderr), compiled (an error when not built) or "
+              "python (the reference); the same bits either way (cores/twin.py, mrd/wire/compiled.py, docs/backend.md); "
+              "--backend sets it", choices=("auto", "compiled", "python")),
         *live_params(),
     ]
 
@@ -157,9 +158,13 @@ def daemon_checks() -> list[Check]:
 
     def backend(v):
         from cores import twin
+        from mrd.wire import compiled
 
         if v == "compiled" and not twin.compiled_available():
             return (f"is compiled but the compiled twin is not built ({twin.IMPORT_ERROR}): install gcc and "
                     "python3-dev and reinstall (make venv), or use auto or python")
+        if v == "compiled" and not compiled.compiled_available():
+            return (f"is compiled but the compiled codec ({compiled.MODULE}) is not built ({compiled.IMPORT_ERROR}): "
+                    "install gcc and python3-dev and reinstall (make venv), or use auto or python")
         return None
     return [Check(("log.rotate_minutes",), rotate), Check(("core.backend",), backend)]

@@ -48,7 +48,7 @@ def _run(args, signals) -> int:
         scenario = load_scenario(cfg["scenario.name"])
     except ScenarioError as e:
         raise cli.InputError(f"scenario.name: {e}") from None
-    codec = Codec()
+    codec = Codec(backend=cfg["core.backend"])     # the codec's backend follows the plant's (docs/backend.md)
     params = scenario.make_plant().p
     bus_name = cfg["bus.spec"] or "default bus"
 

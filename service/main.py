@@ -48,7 +48,7 @@ def _run(args, signals) -> int:
         core_config(cfg)
     except ValueError as e:
         raise cli.UsageError(f"configuration: {e}") from None
-    codec = Codec()
+    codec = Codec(backend=cfg["core.backend"])     # the codec's backend follows the core's (docs/backend.md)
     law = cfg["controller.law"]
     bus_name = cfg["bus.spec"] or "default bus"
 

@@ -54,7 +54,7 @@ def _decoded(codec: Codec, sent, frame_id: int) -> list:
     out = []
     for m in sent:
         if m.arbitration_id == frame_id:
-            dec._last = {k: None for k in dec._last}
+            dec.resync()
             out.append(dec.feed(m.arbitration_id, bytes(m.data)))
     return out
 

@@ -224,7 +224,8 @@ def daemon_replay(path: str | Path, overrides: Iterable[str] = (),
             dbc_path = Path(tmp) / Path(dbc[-1].name).name
             dbc_path.write_bytes(bytes(dbc[-1].data))
         try:
-            codec, codec2 = Codec(dbc_path), Codec(dbc_path)
+            # the replaying daemon's codec on its core.backend, as mrd-controller builds it
+            codec, codec2 = Codec(dbc_path, backend=cfg["core.backend"]), Codec(dbc_path, backend=cfg["core.backend"])
         except Exception as e:  # noqa: BLE001 - a damaged attachment: the user's input, not our bug
             raise cli.InputError(f"{path}: its attached DBC {dbc[-1].name} does not load ({e})") from None
     logged, replayed = _Outputs(codec), _Outputs(codec2)

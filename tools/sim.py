@@ -336,13 +336,14 @@ def main(argv: list[str] | None = None) -> int:
     show = not args.quiet and sys.stderr.isatty()
     progress = (lambda f: print(f"\rmrd-sim: {100 * f:5.1f} %", end="", file=sys.stderr)) if show else None
     wire = None
-    if args.quantize:
-        from mrd.wire.codec import Codec
-        from mrd.wire.quantize import SensorWire
-        wire = SensorWire(Codec())
     try:
-        # --backend, else the configuration's core.backend (auto: compiled when built)
+        # --backend, else the configuration's core.backend (auto: compiled when built); the codec of --quantize
+        # follows it
         backend = twin.select(args.backend or cfg["core.backend"], sys.stderr)
+        if args.quantize:
+            from mrd.wire.codec import Codec
+            from mrd.wire.quantize import SensorWire
+            wire = SensorWire(Codec(backend=args.backend or cfg["core.backend"]))
     except twin.BackendError as exc:
         print(f"mrd-sim: error: {exc}", file=sys.stderr)
         return 2
