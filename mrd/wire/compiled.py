@@ -206,9 +206,10 @@ class CompiledCommandDecoder(_CompiledReceiver, CommandDecoder):
 
 # ---------------------------------------------------------------------------------------------- encoders
 
-def install_encoders(codec, tables: dict) -> None:
+def install_encoders(codec, tables: dict, slow_command=None, slow_sample=None) -> None:
     """Replace the codec's encode_command and encode_sample by the C encoders (instance attributes); the
-    reference methods stay their fallback for what C does not encode."""
+    reference methods (or `slow_command` / `slow_sample`: tests count the calls) stay their fallback for what
+    C does not encode."""
     cls = type(codec)
     cmd = codec.layouts[CURRENT_COMMAND]
     pos = codec._cmd_idx
@@ -216,9 +217,9 @@ def install_encoders(codec, tables: dict) -> None:
     by_sig = {sig: fld for fld, _, sig, _ in SAMPLE_SIGNALS}
     assert COUNTER_MODULO == 16 and len(cmd.plain.signals) == 3
     enc = _wirec.Encoder((tables[CURRENT_COMMAND], tables[DAMPER_SENSORS], tables[BODY_SENSORS]), 0, pos,
-                         codec._tx_counters, CURRENT_COMMAND, cls.encode_command.__get__(codec), (1, 2),
+                         codec._tx_counters, CURRENT_COMMAND, slow_command or cls.encode_command.__get__(codec), (1, 2),
                          tuple(by_sig[n] for n in d_names), tuple(by_sig[n] for n in b_names),
-                         cls.encode_sample.__get__(codec))
+                         slow_sample or cls.encode_sample.__get__(codec))
     codec._encoder = enc
     codec.encode_command = enc.encode_command
     codec.encode_sample = enc.encode_sample

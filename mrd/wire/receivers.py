@@ -134,10 +134,12 @@ class SampleAssembler(_Receiver):
         logging; a few microseconds per frame."""
         lay = self._layouts.get(arbitration_id)
         # Fast path for the common case (the fused, DBC-generated check); anything unusual goes
-        # through the generic check, which finds and names the fault.
+        # through the generic check, which finds and names the fault. The fast path accepts only what
+        # the generic check accepts (a DLC of 8.0 or an int subclass is malformed on both paths).
         r = None
         if (lay is not None and type(arbitration_id) is int and is_extended is False and
-                (type(data) is bytearray or type(data) is bytes) and len(data) == FRAME_LENGTH and (dlc is None or dlc == FRAME_LENGTH)):
+                (type(data) is bytearray or type(data) is bytes) and len(data) == FRAME_LENGTH and
+                (dlc is None or (type(dlc) is int and dlc == FRAME_LENGTH))):
             r = lay.fast(data)
         if r is not None:
             c, values = r
