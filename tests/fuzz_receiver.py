@@ -5,7 +5,8 @@
 Each input is cut into frames (ID, flags, DLC, payload) and fed to a fresh ControllerDaemon's receive
 and on_frame over a scripted bus, and to the plant's CommandDecoder; genuine sample frames are mixed in
 so that the paths past the CRC (counter, pairing, stuck and rate checks, the core step) are reached. A
-crash is any exception, or a contained internal error. tests/test_fuzz.py::test_atheris_receiver_briefly
+crash is any exception, or a contained internal error, or a frame on which the compiled codec
+(mrd.wire._wirec) and the pure-Python reference disagree (result, stats, counter state). tests/test_fuzz.py::test_atheris_receiver_briefly
 runs it for a few seconds when atheris is installed (pip install atheris).
 """
 from __future__ import annotations
@@ -21,6 +22,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 with atheris.instrument_imports():
+    from mrd.wire import compiled
     from mrd.wire.codec import Codec
     from service.config import SCHEMA
     from service.daemon import ControllerDaemon
@@ -28,6 +30,9 @@ with atheris.instrument_imports():
 from _fakebus import FakeBus, frames_of_sample, smooth_sample  # noqa: E402
 
 CODEC = Codec()
+# the codec's two backends side by side (issue 17): the reference (instrumented, so its branches guide the
+# fuzzer) and the compiled twin must give the same result and stats for every frame
+REF, TWIN = Codec(backend="python"), (Codec(backend="compiled") if compiled.compiled_available() else None)
 CFG = SCHEMA.load(None, ["log.enabled=false"])
 GENUINE = [m for k in range(32) for m in frames_of_sample(CODEC, smooth_sample(k))]
 IDS = (0x100, 0x101, 0x110, 0x200)
@@ -38,6 +43,8 @@ def one_input(data: bytes) -> None:
     bus = FakeBus()
     d = ControllerDaemon(CFG, bus, CODEC)
     dec = CODEC.command_decoder(3)
+    pair = [(REF.sample_assembler(3), TWIN.sample_assembler(3)), (REF.command_decoder(3), TWIN.command_decoder(3))] \
+        if TWIN is not None else []
     g = 0
     while fdp.remaining_bytes() > 0:
         kind = fdp.ConsumeIntInRange(0, 7)
@@ -63,6 +70,11 @@ def one_input(data: bytes) -> None:
         if got is not None:
             d.on_frame(got, time.monotonic_ns())
         dec.feed(m.arbitration_id, m.data, m.is_extended_id, m.dlc)
+        for ref, tw in pair:
+            want, got = ref.feed(m.arbitration_id, m.data, m.is_extended_id, m.dlc), \
+                tw.feed(m.arbitration_id, m.data, m.is_extended_id, m.dlc)
+            if repr(want) != repr(got) or repr(ref.stats) != repr(tw.stats) or ref._last != tw._last:
+                raise AssertionError(f"the compiled codec differs from the reference on {m}: {got!r} != {want!r}")
     d.periodic(time.monotonic_ns())
     if d.counters.internal_errors:
         raise RuntimeError(f"contained internal error: {d.last_error}")

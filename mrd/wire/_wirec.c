@@ -14,7 +14,8 @@
  *   - encode: round((v - offset) / scale) with CPython's float round (half to even), cantools'
  *     divmod path for integer factors (CPython's float_divmod repeated), PyFloat_Pack4/8 for floats;
  *   - counter continuity, lost frames, pending half sample and the Sample join as in
- *     receivers.SampleAssembler.feed.
+ *     receivers.SampleAssembler.feed; the Command of receivers.CommandDecoder.feed (its status frames go
+ *     on to the reference's Python, CommandDecoder._status).
  * Where the reference rejects a frame, this code calls back into Python (`reject`), which builds the
  * Rejection with the reference's own text methods and counts it. Where an encode would raise (a value
  * that is not finite, out of range, or of a type this code does not read), nothing is changed and the
@@ -438,6 +439,12 @@ typedef struct {
     int field_msg[MAX_FIELDS], field_idx[MAX_FIELDS];    /* Sample field k: value field_idx of message field_msg */
     int pend_msg, pend_c, pend_n;
     PyObject *pend_vals[MAX_SIGS];
+    /* CommandDecoder only (set_command) */
+    int cmd_msg;                     /* -1: not set */
+    int cmd_pos[3];
+    PyTypeObject *cmd_type;
+    Py_ssize_t cmd_off[4];           /* current_a, mode, echo_counter, counter */
+    PyObject *owner, *rest, *last_command_attr;
 } Receiver;
 
 static void pend_clear(Receiver *r)
@@ -458,6 +465,9 @@ static int Receiver_traverse(Receiver *r, visitproc visit, void *arg)
         Py_VISIT(r->msgs[i].layout);
     for (int i = 0; i < r->pend_n; i++)
         Py_VISIT(r->pend_vals[i]);
+    Py_VISIT(r->cmd_type);
+    Py_VISIT(r->owner);
+    Py_VISIT(r->rest);
     return 0;
 }
 
@@ -466,6 +476,11 @@ static int Receiver_clear(Receiver *r)
     Py_CLEAR(r->stats);
     Py_CLEAR(r->reject);
     Py_CLEAR(r->sample_type);
+    Py_CLEAR(r->cmd_type);
+    Py_CLEAR(r->owner);
+    Py_CLEAR(r->rest);
+    Py_CLEAR(r->last_command_attr);
+    r->cmd_msg = -1;
     for (int i = 0; i < r->nmsg; i++)
         msg_clear(&r->msgs[i]);
     r->nmsg = 0;
@@ -519,6 +534,7 @@ static int Receiver_init(Receiver *r, PyObject *args, PyObject *kw)
     r->pend_msg = -1;
     r->pend_n = 0;
     r->assemble = 0;
+    r->cmd_msg = -1;
     if (sample != NULL && sample != Py_None) {
         if (!PyType_Check(sample) || fields == NULL || PyTuple_GET_SIZE(fields) > MAX_FIELDS) {
             PyErr_SetString(PyExc_TypeError, "_wirec: Sample type and field map expected");
@@ -789,6 +805,98 @@ fail:
     return NULL;
 }
 
+/* set_command(message index, (i_current, i_mode, i_echo), Command, decoder, rest): feed_command builds the
+ * Command of that message (and sets decoder.last_command); other frames go to rest(layout, counter, values,
+ * arbitration_id, data) (CommandDecoder._status) */
+static PyObject *Receiver_set_command(Receiver *r, PyObject *args)
+{
+    PyObject *type, *owner, *rest;
+    int k, p0, p1, p2;
+    static const char *names[4] = {"current_a", "mode", "echo_counter", "counter"};
+    if (!PyArg_ParseTuple(args, "i(iii)O!OO", &k, &p0, &p1, &p2, &PyType_Type, &type, &owner, &rest))
+        return NULL;
+    if (k < 0 || k >= r->nmsg || r->msgs[k].g.n != 3 || p0 < 0 || p0 > 2 || p1 < 0 || p1 > 2 || p2 < 0 || p2 > 2
+        || p0 == p1 || p1 == p2 || p0 == p2) {
+        PyErr_SetString(PyExc_ValueError, "_wirec: command map does not fit the message");
+        return NULL;
+    }
+    for (int i = 0; i < 4; i++)
+        if (slot_offset(type, names[i], &r->cmd_off[i]) < 0)
+            return NULL;
+    PyObject *attr = PyUnicode_InternFromString("last_command");
+    if (attr == NULL)
+        return NULL;
+    Py_XSETREF(r->last_command_attr, attr);
+    Py_INCREF(type);
+    Py_XSETREF(r->cmd_type, (PyTypeObject *)type);
+    Py_INCREF(owner);
+    Py_XSETREF(r->owner, owner);
+    Py_INCREF(rest);
+    Py_XSETREF(r->rest, rest);
+    r->cmd_pos[0] = p0;
+    r->cmd_pos[1] = p1;
+    r->cmd_pos[2] = p2;
+    r->cmd_msg = k;
+    Py_RETURN_NONE;
+}
+
+/* CommandDecoder.feed */
+static PyObject *Receiver_feed_command(Receiver *r, PyObject *const *args, Py_ssize_t nargs, PyObject *kwnames)
+{
+    PyObject *frame[4], *vals[MAX_SIGS], *res;
+    int c;
+    if (r->cmd_msg < 0) {
+        PyErr_SetString(PyExc_TypeError, "_wirec: set_command first");
+        return NULL;
+    }
+    if (parse_frame(args, nargs, kwnames, frame) < 0)
+        return NULL;
+    int k = check_frame(r, frame, &c, vals, &res);
+    if (k < 0)
+        return res;
+    int n = r->msgs[k].g.n;
+    if (k != r->cmd_msg) {
+        PyObject *t = PyTuple_New(n);
+        if (t == NULL) {
+            for (int i = 0; i < n; i++)
+                Py_DECREF(vals[i]);
+            return NULL;
+        }
+        for (int i = 0; i < n; i++)
+            PyTuple_SET_ITEM(t, i, vals[i]);
+        PyObject *co = PyLong_FromLong(c);
+        if (co == NULL) {
+            Py_DECREF(t);
+            return NULL;
+        }
+        PyObject *rargs[5] = {r->msgs[k].layout, co, t, frame[0], frame[1]};
+        res = PyObject_Vectorcall(r->rest, rargs, 5, NULL);
+        Py_DECREF(co);
+        Py_DECREF(t);
+        return res;
+    }
+    PyObject *o = r->cmd_type->tp_alloc(r->cmd_type, 0);
+    if (o == NULL)
+        goto fail;
+    for (int f = 0; f < 3; f++) {
+        Py_INCREF(vals[r->cmd_pos[f]]);
+        SLOT(o, r->cmd_off[f]) = vals[r->cmd_pos[f]];
+    }
+    SLOT(o, r->cmd_off[3]) = PyLong_FromLong(c);
+    for (int i = 0; i < n; i++)
+        Py_DECREF(vals[i]);
+    if (SLOT(o, r->cmd_off[3]) == NULL || bump(r->stats, r->off_frames_ok, 1) < 0
+        || PyObject_SetAttr(r->owner, r->last_command_attr, o) < 0) {
+        Py_DECREF(o);
+        return NULL;
+    }
+    return o;
+fail:
+    for (int i = 0; i < n; i++)
+        Py_DECREF(vals[i]);
+    return NULL;
+}
+
 static PyObject *Receiver_resync(Receiver *r, PyObject *noargs)
 {
     for (int i = 0; i < r->nmsg; i++)
@@ -855,6 +963,10 @@ static PyMethodDef Receiver_methods[] = {
      "check(arbitration_id, data, is_extended=False, dlc=None) -> (layout, counter, values) or Rejection"},
     {"feed", (PyCFunction)(void (*)(void))Receiver_feed, METH_FASTCALL | METH_KEYWORDS,
      "feed(arbitration_id, data, is_extended=False, dlc=None) -> Sample, None or Rejection"},
+    {"feed_command", (PyCFunction)(void (*)(void))Receiver_feed_command, METH_FASTCALL | METH_KEYWORDS,
+     "feed_command(arbitration_id, data, is_extended=False, dlc=None) -> Command, StatusFrame or Rejection"},
+    {"set_command", (PyCFunction)Receiver_set_command, METH_VARARGS,
+     "set_command(message index, (i_current, i_mode, i_echo), Command, decoder, rest)"},
     {"resync", (PyCFunction)Receiver_resync, METH_NOARGS, "forget the counters and the pending half"},
     {"last", (PyCFunction)Receiver_get_last, METH_NOARGS, "{frame id: last counter or None}"},
     {"set_last", (PyCFunction)Receiver_set_last, METH_O, "set the last counters"},

@@ -12,8 +12,8 @@ Rejection, Command, StatusFrame, the same bytes), the same counters in `stats`, 
 (tests/test_wirec.py). It covers:
 - `SampleAssembler.feed` (the controller's receive path) entirely in C; a rejection calls back into the
   reference's own text methods (`_Receiver._bad_crc` ...), which count it;
-- `CommandDecoder`'s check (ID, DLC, CRC, counter, plausibility; the plant's receive path) in C; what follows
-  (the Command, the status slot view) is the reference's Python;
+- `CommandDecoder.feed` (the plant's receive path): the check (ID, DLC, CRC, counter, plausibility) and the
+  `Command` in C; a ControllerStatus frame goes on to the reference's Python (`CommandDecoder._status`);
 - `Codec.encode_command` and `Codec.encode_sample` (the plant's sensor frames) in C; a value C does not encode
   (not finite, out of range, not a plain float or int) goes to the reference encoder, which raises its own
   error (or encodes it), with no counter taken.
@@ -28,7 +28,7 @@ from pathlib import Path
 from mrd import backend as _backend
 from mrd.wire.crc import TABLE, XOR_OUT
 from mrd.wire.frames import (
-    BODY_SENSORS, COUNTER_MODULO, CURRENT_COMMAND, DAMPER_SENSORS, FRAME_LENGTH, SAMPLE_SIGNALS, Sample,
+    BODY_SENSORS, Command, COUNTER_MODULO, CURRENT_COMMAND, DAMPER_SENSORS, FRAME_LENGTH, SAMPLE_SIGNALS, Sample,
 )
 from mrd.wire.layout import MessageLayout, SignalGroup, SignalLayout
 from mrd.wire.receivers import CommandDecoder, SampleAssembler
@@ -189,7 +189,8 @@ class CompiledSampleAssembler(_CompiledReceiver, SampleAssembler):
 
 
 class CompiledCommandDecoder(_CompiledReceiver, CommandDecoder):
-    """`CommandDecoder` whose frame check (ID, DLC, CRC, counter, plausibility) is mrd.wire._wirec's."""
+    """`CommandDecoder` whose `feed` is mrd.wire._wirec's: the frame check (ID, DLC, CRC, counter,
+    plausibility) and the Command in C, the status slot view in the reference's `_status`."""
 
     def __init__(self, codec, max_counter_delta: int = 1, tables: dict | None = None) -> None:
         CommandDecoder.__init__(self, codec, max_counter_delta)
@@ -199,6 +200,10 @@ class CompiledCommandDecoder(_CompiledReceiver, CommandDecoder):
                                   _rejecter(self, False))
         self._c.set_last(self.__dict__.pop("_last_init"))
         self._check = self._c.check
+        cmd_k = names.index(CURRENT_COMMAND)
+        assert Command.__slots__ == ("current_a", "mode", "echo_counter", "counter")
+        self._c.set_command(cmd_k, self._ci, Command, self, self._status)
+        self.feed = self._c.feed_command          # an instance attribute: dec.feed(...) is the C call itself
 
     def resync(self) -> None:
         self._c.resync()

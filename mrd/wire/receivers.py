@@ -225,6 +225,11 @@ class CommandDecoder(_Receiver):
             self.stats.frames_ok += 1
             self.last_command = cmd
             return cmd
+        return self._status(lay, c, values, arbitration_id, data)
+
+    def _status(self, lay: MessageLayout, c: int, values: tuple, arbitration_id: int,
+                data: bytes) -> StatusFrame | Rejection:
+        """The rest of `feed` for a checked ControllerStatus frame."""
         slot, state, faults = (values[i] for i in self._si)
         group = lay.muxed.get(slot)
         if group is None:  # the multiplexer's [min|max] should already have caught this
