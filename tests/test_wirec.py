@@ -318,6 +318,19 @@ def test_plain_values_are_encoded_in_c_without_the_fallback(pair):
         c._tx_counters.update(p._tx_counters)
 
 
+@HYP
+@given(data=st.data())
+def test_encode_sample_one_field_at_a_time(pair, data):
+    """Plausible values but one field drawn anywhere (ints, halves, NaN, huge, odd types): each signal's
+    conversion (identity, integer factor with offset, scaled, float32) and its error on its own."""
+    p, c = pair
+    base = [0.01, 0.1, 100.0, 0.02, 0.2, 1.0]
+    i = data.draw(st.integers(0, 5))
+    base[i] = data.draw(st.one_of(_values(), st.floats(-1, 1), st.floats(-3e4, 3e4), st.integers(-20000, 20000)))
+    s = Sample(data.draw(st.integers(0, 15)), *base)
+    assert outcome(c.encode_sample, s) == outcome(p.encode_sample, s), s
+
+
 def test_status_and_generic_encoders_are_the_reference():
     p, c = Codec(backend="python"), Codec(backend="compiled")
     st_ = Status(1, 5, 0.5, (1.0, 2.0, 3.0, 4.0), (5.0, 6.0, 7.0), 8.0, 9.0, 10.0)

@@ -151,6 +151,16 @@ class _CompiledReceiver:
         else:
             self._c.set_last(value)
 
+    @property
+    def stats(self):
+        return self.__dict__["_stats"]
+
+    @stats.setter
+    def stats(self, value):
+        if self._c is not None:      # the C side counts into the RxStats it was given
+            raise AttributeError("the stats of a compiled receiver are not replaceable: make a new receiver")
+        self.__dict__["_stats"] = value
+
 
 class CompiledSampleAssembler(_CompiledReceiver, SampleAssembler):
     """`SampleAssembler` whose `feed` is one call into mrd.wire._wirec; the same results, rejections and stats."""
