@@ -11,8 +11,8 @@ What these tests guard (issue 17):
   same message and takes no counter;
 - the same on a second DBC with other layouts (bit fields at odd positions, integer factors with offsets,
   a float signal): the C code is table-driven, no layout is written in it;
-- a whole closed-loop run through the wire (`tools.sim.run` with a SensorWire) gives the same commands on
-  both codec backends;
+- a whole closed-loop run through the wire (`tools.sim.run` with a SensorWire) and the real daemons in
+  lockstep give the same commands on both codec backends;
 - the backend choice: Codec(backend=...), MRD_BACKEND, the daemons' core.backend; without the extension the
   codec runs pure Python and the one notice says so; a build older than its source is not used.
 Floats are compared as their IEEE-754 bit patterns (every NaN as one NaN, as tests/test_twin.py).
@@ -359,6 +359,22 @@ def test_a_whole_run_through_the_wire_is_the_same_on_both_codec_backends(scenari
         res[be] = run(sc, CoreConfig(controller=controller), wire=SensorWire(codec), backend="python")
     cp, cc = res["python"].commands, res["compiled"].commands
     assert len(cp) > 1000 and struct.pack(f"{len(cp)}d", *cp) == struct.pack(f"{len(cc)}d", *cc)
+
+
+def test_the_daemons_in_lockstep_send_the_same_commands_on_both_codec_backends(tmp_path):
+    """The real daemons (plant emulator + controller over a virtual bus, as the golden log is made), the same
+    core backend, the codecs on python and on compiled: the same commands bit for bit."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("golden_regenerate", ROOT / "tests" / "golden" / "regenerate.py")
+    regen = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(regen)
+    cmds = {}
+    for be in ("python", "compiled"):
+        (tmp_path / be).mkdir()
+        cmds[be] = regen.lockstep_run(tmp_path / be, 0.4, "iso-c", plant_log=False, codec_backend=be)[2]
+    cp, cc = cmds["python"], cmds["compiled"]
+    assert len(cp) > 300 and struct.pack(f"{len(cp)}d", *cp) == struct.pack(f"{len(cc)}d", *cc)
 
 
 # ---------------------------------------------------------------------------------------------- selection

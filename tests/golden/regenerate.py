@@ -42,10 +42,12 @@ _channels = itertools.count()
 def lockstep_run(folder: str | Path, duration_s: float = GOLDEN_DURATION_S, scenario: str = "bump",
                  controller_overrides: list[str] = (), plant_log: bool = True,
                  metadata: dict | None = None, plant_overrides: list[str] = (),
-                 controller_sink=None) -> tuple[Path, Path | None, list[float]]:
+                 controller_sink=None, codec_backend: str | None = None) -> tuple[Path, Path | None, list[float]]:
     """Run plant emulator + controller daemon in lockstep over a private `virtual` bus.
 
     Returns (controller.mcap, plant.mcap or None, the command applied over each period).
+    The codecs run on each daemon's core.backend, as mrd-controller and mrd-plant build them, or on
+    `codec_backend` (python|compiled) when given.
     controller_sink(folder, config, attach_files, metadata): the controller's log instead of an McapLog
     (e.g. an mrd.log.shmlog.ShmLog).
     """
@@ -65,7 +67,7 @@ def lockstep_run(folder: str | Path, duration_s: float = GOLDEN_DURATION_S, scen
     channel = f"mrd-replay-{next(_channels)}-{id(folder)}"
     bc = can.Bus(interface="virtual", channel=channel)
     bp = can.Bus(interface="virtual", channel=channel)
-    codec = Codec()
+    codec = Codec(backend=codec_backend or ccfg["core.backend"])
     cmeta = {"process": "mrd-controller", **(metadata or {})}
     if controller_sink is not None:
         clog = controller_sink(folder, ccfg.as_dict(), [codec.dbc_path], cmeta)
@@ -81,7 +83,7 @@ def lockstep_run(folder: str | Path, duration_s: float = GOLDEN_DURATION_S, scen
         stop = [False]
         th = threading.Thread(target=lambda: d.run(lambda: stop[0]), daemon=True)
         th.start()
-        emu = PlantEmulator(pcfg, load_scenario(scenario), bp, Codec(), plog)
+        emu = PlantEmulator(pcfg, load_scenario(scenario), bp, Codec(backend=codec_backend or pcfg["core.backend"]), plog)
         emu.wait_for_controller(2, lambda: False)
         emu.run(lambda: False)
         stop[0] = True
