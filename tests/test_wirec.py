@@ -239,7 +239,7 @@ def test_samples_with_counter_runs_joined_the_same(pair, data):
     assert ap.stats.samples_ok == ac.stats.samples_ok
 
 
-def test_feed_message_and_keywords_on_both():
+def test_feed_message_keywords_and_bad_calls_on_both():
     p, c = Codec(backend="python"), Codec(backend="compiled")
     import can
 
@@ -249,14 +249,22 @@ def test_feed_message_and_keywords_on_both():
         assert asm.feed_message(can.Message(arbitration_id=f[0][0], data=f[0][1], is_extended_id=False)) is None
         got = asm.feed(arbitration_id=f[1][0], data=f[1][1], dlc=8)
         assert isinstance(got, Sample) and got.counter == 3
-    with pytest.raises(TypeError):
-        c.sample_assembler().feed(1)
-    with pytest.raises(TypeError):
-        c.sample_assembler().feed(1, b"", bogus=1)
-    with pytest.raises(TypeError, match="unhashable"):
-        c.sample_assembler().feed([], b"")
-    with pytest.raises(TypeError, match="unhashable"):
-        p.sample_assembler().feed([], b"")
+    frame = p.encode_sample(Sample(3, 0.01, 0.1, 10.0, 0.02, 0.2, 1.0))[0]
+    calls = [((), {}), ((1,), {}), ((1, b"", False, None, 5), {}), ((1, b""), {"bogus": 1}),
+             ((1, b""), {"data": b""}), ((), {"data": b"", "arbitration_id": 1}), (([], b""), {}),
+             ((), {"arbitration_id": frame[0], "data": frame[1], "is_extended": False, "dlc": 8}),
+             ((frame[0],), {"data": frame[1], "dlc": None})]
+    for args, kw in calls:
+        for make in ("sample_assembler", "command_decoder"):
+            rp, rc = getattr(p, make)(), getattr(c, make)()
+            assert outcome(lambda: rc.feed(*args, **kw)) == outcome(lambda: rp.feed(*args, **kw)), (make, args, kw)
+            assert state(rc) == state(rp)
+    s = Sample(3, 0.01, 0.1, 10.0, 0.02, 0.2, 1.0)
+    for fn, args, kw in (("encode_command", (), {"current_a": 1.0, "mode": 1, "echo_counter": 2}),
+                         ("encode_command", (1.0,), {}), ("encode_command", (1.0, 1, 2, 3), {}),
+                         ("encode_sample", (), {"sample": s}), ("encode_sample", (), {}), ("encode_sample", (s, s), {})):
+        assert outcome(lambda: getattr(c, fn)(*args, **kw)) == outcome(lambda: getattr(p, fn)(*args, **kw)), (fn, kw)
+        assert c._tx_counters == p._tx_counters
 
 
 # ---------------------------------------------------------------------------------------------- encode

@@ -445,6 +445,7 @@ typedef struct {
     PyTypeObject *cmd_type;
     Py_ssize_t cmd_off[4];           /* current_a, mode, echo_counter, counter */
     PyObject *owner, *rest, *last_command_attr;
+    PyObject *slow;                  /* the reference's feed (bound): raises its own TypeError for a bad call */
 } Receiver;
 
 static void pend_clear(Receiver *r)
@@ -468,6 +469,7 @@ static int Receiver_traverse(Receiver *r, visitproc visit, void *arg)
     Py_VISIT(r->cmd_type);
     Py_VISIT(r->owner);
     Py_VISIT(r->rest);
+    Py_VISIT(r->slow);
     return 0;
 }
 
@@ -480,6 +482,7 @@ static int Receiver_clear(Receiver *r)
     Py_CLEAR(r->owner);
     Py_CLEAR(r->rest);
     Py_CLEAR(r->last_command_attr);
+    Py_CLEAR(r->slow);
     r->cmd_msg = -1;
     for (int i = 0; i < r->nmsg; i++)
         msg_clear(&r->msgs[i]);
@@ -727,6 +730,22 @@ static int parse_frame(PyObject *const *args, Py_ssize_t nargs, PyObject *kwname
     return 0;
 }
 
+/* a call feed() cannot parse: the reference's feed raises its own TypeError */
+static PyObject *bad_call(Receiver *r, PyObject *const *args, Py_ssize_t nargs, PyObject *kwnames)
+{
+    if (r->slow == NULL)
+        return NULL;
+    PyErr_Clear();
+    return PyObject_Vectorcall(r->slow, args, nargs, kwnames);
+}
+
+static PyObject *Receiver_set_slow(Receiver *r, PyObject *slow)
+{
+    Py_INCREF(slow);
+    Py_XSETREF(r->slow, slow);
+    Py_RETURN_NONE;
+}
+
 /* check(arbitration_id, data, is_extended=False, dlc=None) -> (layout, counter, values) or a Rejection */
 static PyObject *Receiver_check(Receiver *r, PyObject *const *args, Py_ssize_t nargs, PyObject *kwnames)
 {
@@ -759,7 +778,7 @@ static PyObject *Receiver_feed(Receiver *r, PyObject *const *args, Py_ssize_t na
         return NULL;
     }
     if (parse_frame(args, nargs, kwnames, frame) < 0)
-        return NULL;
+        return bad_call(r, args, nargs, kwnames);
     int k = check_frame(r, frame, &c, vals, &res);
     if (k < 0)
         return res;
@@ -850,7 +869,7 @@ static PyObject *Receiver_feed_command(Receiver *r, PyObject *const *args, Py_ss
         return NULL;
     }
     if (parse_frame(args, nargs, kwnames, frame) < 0)
-        return NULL;
+        return bad_call(r, args, nargs, kwnames);
     int k = check_frame(r, frame, &c, vals, &res);
     if (k < 0)
         return res;
@@ -967,6 +986,7 @@ static PyMethodDef Receiver_methods[] = {
      "feed_command(arbitration_id, data, is_extended=False, dlc=None) -> Command, StatusFrame or Rejection"},
     {"set_command", (PyCFunction)Receiver_set_command, METH_VARARGS,
      "set_command(message index, (i_current, i_mode, i_echo), Command, decoder, rest)"},
+    {"set_slow", (PyCFunction)Receiver_set_slow, METH_O, "set_slow(reference feed): for calls feed() cannot parse"},
     {"resync", (PyCFunction)Receiver_resync, METH_NOARGS, "forget the counters and the pending half"},
     {"last", (PyCFunction)Receiver_get_last, METH_NOARGS, "{frame id: last counter or None}"},
     {"set_last", (PyCFunction)Receiver_set_last, METH_O, "set the last counters"},
@@ -1110,10 +1130,10 @@ static PyObject *frame_tuple(const Msg *m, const unsigned char *out)
 }
 
 /* Codec.encode_command(current_a, mode, echo_counter) */
-static PyObject *Encoder_command(Encoder *e, PyObject *const *args, Py_ssize_t nargs)
+static PyObject *Encoder_command(Encoder *e, PyObject *const *args, Py_ssize_t nargs, PyObject *kwnames)
 {
-    if (nargs != 3)
-        return PyObject_Vectorcall(e->cmd_slow, args, nargs, NULL);
+    if (nargs != 3 || kwnames != NULL)          /* keywords, a bad call: the reference */
+        return PyObject_Vectorcall(e->cmd_slow, args, nargs, kwnames);
     PyObject *mode = PyNumber_Long(args[1]);                 /* int(mode), first, as in the reference */
     if (mode == NULL)
         return NULL;
@@ -1154,8 +1174,11 @@ static PyObject *Encoder_command(Encoder *e, PyObject *const *args, Py_ssize_t n
 }
 
 /* Codec.encode_sample(sample) */
-static PyObject *Encoder_sample(Encoder *e, PyObject *sample)
+static PyObject *Encoder_sample(Encoder *e, PyObject *const *args, Py_ssize_t nargs, PyObject *kwnames)
 {
+    if (nargs != 1 || kwnames != NULL)
+        return PyObject_Vectorcall(e->sample_slow, args, nargs, kwnames);
+    PyObject *sample = args[0];
     PyObject *co = PyObject_GetAttr(sample, e->counter_attr);
     if (co == NULL) {
         PyErr_Clear();
@@ -1196,9 +1219,10 @@ static PyObject *Encoder_sample(Encoder *e, PyObject *sample)
 }
 
 static PyMethodDef Encoder_methods[] = {
-    {"encode_command", (PyCFunction)(void (*)(void))Encoder_command, METH_FASTCALL,
+    {"encode_command", (PyCFunction)(void (*)(void))Encoder_command, METH_FASTCALL | METH_KEYWORDS,
      "encode_command(current_a, mode, echo_counter) -> (frame id, data)"},
-    {"encode_sample", (PyCFunction)Encoder_sample, METH_O, "encode_sample(sample) -> [(id, data), (id, data)]"},
+    {"encode_sample", (PyCFunction)(void (*)(void))Encoder_sample, METH_FASTCALL | METH_KEYWORDS,
+     "encode_sample(sample) -> [(id, data), (id, data)]"},
     {NULL}
 };
 

@@ -178,6 +178,7 @@ class CompiledSampleAssembler(_CompiledReceiver, SampleAssembler):
         self._c = _wirec.Receiver((tables[DAMPER_SENSORS], tables[BODY_SENSORS]), max_counter_delta, self.stats,
                                   _rejecter(self, True), Sample, tuple(fields))
         self._c.set_last(self.__dict__.pop("_last_init"))
+        self._c.set_slow(SampleAssembler.feed.__get__(self))     # a call C cannot parse: the reference's TypeError
         self.feed = self._c.feed          # an instance attribute: asm.feed(...) is the C call itself
 
     @property
@@ -213,6 +214,7 @@ class CompiledCommandDecoder(_CompiledReceiver, CommandDecoder):
         cmd_k = names.index(CURRENT_COMMAND)
         assert Command.__slots__ == ("current_a", "mode", "echo_counter", "counter")
         self._c.set_command(cmd_k, self._ci, Command, self, self._status)
+        self._c.set_slow(CommandDecoder.feed.__get__(self))
         self.feed = self._c.feed_command          # an instance attribute: dec.feed(...) is the C call itself
 
     def resync(self) -> None:
