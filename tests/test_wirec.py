@@ -387,6 +387,18 @@ def test_the_daemons_in_lockstep_send_the_same_commands_on_both_codec_backends(t
 
 # ---------------------------------------------------------------------------------------------- selection
 
+@pytest.mark.parametrize("flag", ["python", "compiled"])
+def test_mrd_sim_quantize_reports_the_codec_backend(flag, capsys):
+    import json
+
+    from tools import sim
+
+    assert sim.main(["--scenario", "bump", "--duration", "0.05", "--json", "--quiet", "--quantize",
+                     "--backend", flag]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["codec_backend"] == flag and out["backend"] == flag
+
+
 def test_codec_backend_choice(monkeypatch):
     monkeypatch.delenv(backend.ENV_VAR, raising=False)
     assert Codec().backend == "compiled" and Codec(backend="auto").backend == "compiled"
@@ -439,7 +451,7 @@ print(Codec().backend, Codec().backend)
 out = io.StringIO()
 with contextlib.redirect_stdout(out):
     rc = sim.main(["--scenario", "bump", "--duration", "0.05", "--json", "--quiet", "--quantize"])
-print(rc)
+print(rc, json.loads(out.getvalue())["codec_backend"])
 try:
     Codec(backend="compiled")
 except ValueError as e:
@@ -455,7 +467,7 @@ def test_without_the_extension_the_codec_runs_pure_python_and_says_so_once(also_
     p = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True, text=True, timeout=120)
     assert p.returncode == 0, p.stderr
     out = p.stdout.splitlines()
-    assert out[0] == "python python" and out[1] == "0", p.stdout
+    assert out[0] == "python python" and out[1] == "0 python", p.stdout
     assert out[2].startswith("ERR the compiled backend was asked for but mrd.wire._wirec is not built"), p.stdout
     lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1, p.stderr         # one notice, once, naming what is missing

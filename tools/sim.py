@@ -358,7 +358,8 @@ def main(argv: list[str] | None = None) -> int:
         out = dict(res.metrics, scenario=sc.name, controller=res.controller, duration_s=sc.duration_s,
                    command_delay_ms=args.command_delay_ms,
                    realtime_factor=round(res.realtime_factor, 2), backend=res.backend,
-                   plant_backend=res.plant_backend)
+                   plant_backend=res.plant_backend,
+                   codec_backend=wire.codec.backend if wire is not None else None)     # --quantize: the codec's
         print(json.dumps(out))
     else:
         print(format_summary(res))
