@@ -1,6 +1,7 @@
 """The compiled twin against the pure-Python reference (issue 17), in the same run. Prints figures, asserts nothing.
 
     .venv/bin/python bench/bench_twin.py [--steps 5000] [--replay-seconds 60] [--rig-seconds 20] [--no-rig]
+        [--only step,plant,sim,replay,rig]
 
 1. controller core step (`core.step(dt, sample)`) on recorded iso-c samples, per call, median / p99 in us,
    for every controller the twin covers; target: median <= 3 us;
@@ -41,6 +42,7 @@ from cores.controller import CoreConfig  # noqa: E402
 from cores.scenarios import load_scenario  # noqa: E402
 
 BACKENDS = ("python", "compiled")
+SECTIONS = ("step", "plant", "sim", "replay", "rig")
 
 
 def pct(xs, q):
@@ -129,8 +131,8 @@ def bench_sim(repeat: int) -> None:
 def bench_replay(seconds: float, repeat: int) -> None:
     from regenerate import lockstep_run
 
-    from mrd import mcaplog
-    from mrd.mcaplog import LogReadReport, iter_messages
+    from mrd.log.reader import LogReadReport, iter_messages
+    from mrd.log.records import records
     from service.config import SCHEMA, core_config
     from service.daemon import step_record
     from tools import core_replay as rp
@@ -167,7 +169,7 @@ def bench_replay(seconds: float, repeat: int) -> None:
         msgs = list(iter_messages(ctrl, (rp.SAMPLE_TOPIC, rp.STEP_TOPIC)))
         t_read = time.perf_counter() - t
         t = time.perf_counter()
-        sum(1 for _ in mcaplog._records(ctrl, LogReadReport()))
+        sum(1 for _ in records(ctrl, LogReadReport()))
         t_rec = time.perf_counter() - t
         samples = [rp.sample_from_dict(m.data) for m in msgs if m.topic == rp.SAMPLE_TOPIC]
         logged = [m.data for m in msgs if m.topic == rp.STEP_TOPIC]
@@ -225,16 +227,27 @@ def main() -> None:
     ap.add_argument("--replay-seconds", type=float, default=60.0)
     ap.add_argument("--rig-seconds", type=float, default=20.0)
     ap.add_argument("--no-rig", action="store_true", help="skip the realtime daemon run (5.)")
+    ap.add_argument("--only", default="", help="comma-separated sections to run (step, plant, sim, replay, rig); "
+                    "default: all (but rig with --no-rig)")
     args = ap.parse_args()
+    only = {x.strip() for x in args.only.split(",") if x.strip()}
+    bad = only - set(SECTIONS)
+    if bad:
+        ap.error(f"--only: unknown section(s) {', '.join(sorted(bad))}; choose from {', '.join(SECTIONS)}")
+    run = lambda name: name in only if only else not (name == "rig" and args.no_rig)  # noqa: E731
     print_header("bench_twin: compiled twin against the pure-Python reference")
     if not twin.compiled_available():
         print(f"the compiled twin is not built ({twin.IMPORT_ERROR}): nothing to compare")
         return
-    bench_step(args.steps)
-    bench_plant(args.steps)
-    bench_sim(3)
-    bench_replay(args.replay_seconds, 2)
-    if not args.no_rig:
+    if run("step"):
+        bench_step(args.steps)
+    if run("plant"):
+        bench_plant(args.steps)
+    if run("sim"):
+        bench_sim(3)
+    if run("replay"):
+        bench_replay(args.replay_seconds, 2)
+    if run("rig"):
         bench_rig(args.rig_seconds)
 
 

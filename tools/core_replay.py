@@ -3,9 +3,10 @@ fresh `ControllerCore`, each step compared with its logged record, or a what-if 
 from __future__ import annotations
 
 import collections
-import sys
 import json
 import math
+import operator
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -13,11 +14,12 @@ from typing import Any, Callable, Iterable
 
 from mrd import cli, logschemas
 from mrd.wire.frames import Sample
-from tools.step_compare import SAMPLE_FIELDS, Comparator, Divergence
+from tools.step_compare import IGNORED_FIELDS, SAMPLE_FIELDS, Comparator, Divergence
 
 PROG = "mrd-replay"
 SAMPLE_TOPIC = "/controller/sample"
 STEP_TOPIC = "/controller/step"
+COMPACT_TOPIC = logschemas.TOPIC_STEP_COMPACT   # log.record=compact: one record a step, sample and step in it
 PROGRESS_PERIOD_S = 1.0                      # progress callbacks at most once a second (every replay and player)
 
 
@@ -31,6 +33,69 @@ def sample_from_dict(d: dict) -> Sample:
         raise ValueError(f"sample record without field {e.args[0]!r}") from None
     return Sample(c, *vals)
 
+
+# -- the compact records' fast path ------------------------------------------------------------------
+# A compact record (mrd.logschemas.compact_step) holds the step's sample and outputs in flat arrays. The
+# full way expands it into a sample and a step record, builds the replayed step record and diffs the two
+# with the Comparator: ~15 us a step in Python. The fast path compares the arrays with the core's result
+# as they are, in a few C-level list operations, and only ever says "equal" where Comparator.diff of the
+# two full records would find no difference (exact compare: bit for bit, the sign of zero counts, a
+# logged null matches a non-finite result). Any record it cannot vouch for (a difference, an unusual
+# type, a missing field) goes the full way with the core's result it already has, so a divergence is
+# reported as before; tests/test_replay.py checks both against each other field by field.
+
+def fast_path_applies(comparator: Comparator, whatif: bool) -> bool:
+    """The fast path stands in for the default exact Comparator only (not tolerances, other ignored
+    fields, a subclass, or a what-if run, which needs the full records)."""
+    return (not whatif and type(comparator) is Comparator and comparator.exact
+            and comparator.ignored == IGNORED_FIELDS)
+
+
+def _measurement_type():
+    from cores.plant import Measurement      # the cores' sample (the compiled twin reads it without getattr)
+    return Measurement
+
+
+def _compact_matches(logged: list, replayed: list) -> bool:
+    """Exact equality of the logged `out` array (floats or null) with the replayed values, element by
+    element, as Comparator._diff decides it for a float field; False for anything else."""
+    copysign, isfinite = math.copysign, math.isfinite
+    if len(logged) != len(replayed):
+        return False
+    for a, b in zip(logged, replayed):
+        if type(a) is float:
+            if type(b) is not float or a != b or (a == 0.0 and copysign(1.0, a) != copysign(1.0, b)):
+                return False
+        elif a is not None or type(b) is not float or isfinite(b):     # null: logged NaN or infinity
+            return False
+    return True
+
+
+def _zeros_same(logged: list, replayed: list) -> bool:
+    """For arrays already equal element by element (`==`, which calls 0.0 and -0.0 equal): True when
+    every zero of `logged` is a float with the sign of the replayed one (the current command sits at
+    0 A in about half the steps of a run, so this is common)."""
+    copysign = math.copysign
+    i = -1
+    for _ in range(logged.count(0.0)):
+        i = logged.index(0.0, i + 1)
+        a = logged[i]
+        if type(a) is not float or copysign(1.0, a) != copysign(1.0, replayed[i]):
+            return False
+    return True
+
+
+def _full_history(h: tuple, law: str) -> tuple:
+    """A history entry as (step, counter, logged record, replayed record), as the full way keeps them;
+    the fast path keeps (step, compact record, core result) and the records are built here, for a report."""
+    if len(h) == 4:
+        return h
+    from service.daemon import step_record
+
+    n, d, r = h
+    (_, _, sd), (_, _, rec) = logschemas.expand_step_compact(d)
+    s = sample_from_dict(sd)
+    return n, s.counter, logschemas.migrate_step(rec), step_record(n, s, r, law)
 
 
 @dataclass
@@ -193,8 +258,11 @@ def replay(path: str | Path, overrides: Iterable[str] = (), comparator: Comparat
         elif isinstance(rec, Metadata):
             metadata[rec.name] = dict(rec.metadata)
 
+    # the compact records (the daemon's default log.record) as stored when the fast path compares them
+    topics = (SAMPLE_TOPIC, STEP_TOPIC, COMPACT_TOPIC) if fast_path_applies(comparator, whatif) else \
+        (SAMPLE_TOPIC, STEP_TOPIC)
     try:
-        msgs = iter_messages(path, (SAMPLE_TOPIC, STEP_TOPIC), report=rep, on_record=side)
+        msgs = iter_messages(path, topics, report=rep, on_record=side)
     except LogError as e:
         raise cli.InputError(str(e)) from None
     expected = _count_steps(path) if progress is not None else None
@@ -207,74 +275,141 @@ def replay(path: str | Path, overrides: Iterable[str] = (), comparator: Comparat
     law = ""
     dt_s = 0.0
     diff = comparator.diff
+    fast = fast_path_applies(comparator, whatif)
+    expand, nan4 = logschemas.expand_step_compact, (math.nan,) * 4
+    is_, Measurement = operator.is_, _measurement_type()
     t_start = time.perf_counter()
     t_progress = t_start + PROGRESS_PERIOD_S
     n = 0
     try:
         for m in msgs:
-            if m[0] == SAMPLE_TOPIC:
-                if pending is not None:
-                    res.gap = (f"sample counter {pending[2].get('counter')} (log time {pending[1]} ns) has no step "
-                               "record: messages are missing from the log (dropped by a full log queue?)")
-                    break
-                pending = m
-                continue
-            rec = logschemas.migrate_step(m[2])
-            if core is None:
-                cfg_att = [a for a in attachments if a.name == "config.json"]
-                if not cfg_att:
-                    raise cli.InputError(f"{path} has no config.json attachment: it was not written by "
-                                         "mrd-controller (or the attachment was lost); cannot rebuild the controller")
-                cfg, eff = load_logged_config(bytes(cfg_att[-1].data), path, overrides)
-                try:
-                    core = twin.make_core(core_config(eff), backend)
-                except ValueError as e:
-                    raise cli.UsageError(f"configuration: {e}") from None
-                law = eff["controller.law"]
-                dt_s = eff["timing.period_ms"] * 1e-3
-                res.law, res.dt_s = law, dt_s
-                first = rec.get("step")
-                if first != 0:
-                    raise cli.InputError(f"{path} starts at step {first}, not 0 (a file continued after a log "
-                                         "rotation?): the controller's state at that step is not in it; replay "
-                                         "the run's first file")
-                if whatif and out_path is not None:
-                    writer = _WhatIfWriter(Path(out_path), path, eff, overrides, attachments, metadata)
-            if pending is None or pending[2].get("counter") != rec.get("counter") or rec.get("step") != n:
-                res.gap = (f"step record {rec.get('step')} (counter {rec.get('counter')}) does not follow its sample "
-                           f"(expected step {n} right after its /controller/sample): messages are missing from the log")
-                break
-            sd = pending[2]
-            try:
-                s = sample_from_dict(sd)
-            except ValueError as e:
-                raise cli.InputError(f"{path}: step {n}: {e}") from None
-            # the core's time input as the daemon derived it from the counters (older logs: the period)
-            sdt = sd.get("dt_s")
-            r = core.step(float(sdt) if isinstance(sdt, (int, float)) else dt_s, s, bool(sd.get("restart", False)))
-            out = step_record(n, s, r, law)
-            if whatif:
-                stats.add(n, rec, out)
-                if writer is not None:
-                    writer.write(pending, out, m[1])
+            r = None                 # the core's result when the fast path stepped it and then found a difference
+            if m[0] == COMPACT_TOPIC:
+                d = m[2]
+                # the fast path (see _compact_matches): the compact record against the core's result as they
+                # are, without the two full records; anything it cannot vouch for goes the full way below
+                if fast and core is not None and pending is None:
+                    try:
+                        x, o, k, c, rs, fd, fc, f, mode, t = (d["in"], d["out"], d["k"], d["c"], d["rs"], d["fd"],
+                                                              d["fc"], d["f"], d["m"], d.get("t"))
+                    except (KeyError, TypeError, AttributeError):
+                        x = None
+                    if type(x) is list and len(x) == 7 and type(o) is list and len(o) == 11 and type(k) is int \
+                            and k == n and type(c) is int and (t is None or (type(t) is list and len(t) >= 3)):
+                        try:
+                            try:
+                                meas = Measurement._make(map(float, x[:6]))
+                            except TypeError:                                   # null (NaN) in the sample
+                                meas = Measurement._make([math.nan if v is None else float(v) for v in x[:6]])
+                        except (TypeError, ValueError):
+                            meas = None          # the full way says what is wrong with the sample
+                        if meas is not None:
+                            sdt = x[6]
+                            r = core.step(sdt if type(sdt) is float else
+                                          float(sdt) if isinstance(sdt, (int, float)) else dt_s, meas, bool(rs))
+                            w = r.W
+                            ro = [r.s1, r.current_a, *r.theta, *(w or nan4), r.excitation, r.excitation_control]
+                            rfd, rfc, rf = r.frozen_damper, r.frozen_control, r.faults
+                            x5 = x[5]
+                            if ((o == ro and 1.0 not in o and (0.0 not in o or _zeros_same(o, ro)))
+                                    or _compact_matches(o, ro)) \
+                                    and len(ro) == 11 and len(w) in (0, 4) \
+                                    and (type(x5) is float or x5 is None) \
+                                    and type(fd) is list and len(fd) == len(rfd) and all(map(is_, fd, rfd)) \
+                                    and type(fc) is list and len(fc) == len(rfc) and all(map(is_, fc, rfc)) \
+                                    and type(f) is int and type(rf) is int and f == rf \
+                                    and type(mode) is str and mode == law:
+                                if context:
+                                    history.append((n, d, r))          # the records are built if a report needs them
+                                n += 1
+                                if progress is not None and not n & 1023:
+                                    now = time.perf_counter()
+                                    if now >= t_progress:
+                                        progress(n, expected, now - t_start)
+                                        t_progress = now + PROGRESS_PERIOD_S
+                                continue
+                try:         # as the reader expands a compact record (and counts one that does not expand)
+                    items = [(t2, m[1], d2) for t2, _, d2 in expand(d)]
+                except (ValueError, KeyError, IndexError, TypeError):
+                    rep.bad_json += 1
+                    continue
             else:
-                d = diff(rec, out)
-                if d:
-                    res.differing_steps += 1
-                    for x in d:
-                        key = x.path.split("[")[0]
-                        res.field_counts[key] = res.field_counts.get(key, 0) + 1
-                    if res.first is None:
-                        res.first = Divergence(n, s.counter, m[1], d, sd, list(history))
-                if context:
-                    history.append((n, s.counter, rec, out))
-            pending = None
-            n += 1
-            if progress is not None and not n & 1023:
-                now = time.perf_counter()
-                if now >= t_progress:
-                    progress(n, expected, now - t_start)
-                    t_progress = now + PROGRESS_PERIOD_S
+                items = (m,)
+            stop = False
+            for m in items:
+                if m[0] == SAMPLE_TOPIC:
+                    if pending is not None:
+                        res.gap = (f"sample counter {pending[2].get('counter')} (log time {pending[1]} ns) has no "
+                                   "step record: messages are missing from the log (dropped by a full log queue?)")
+                        stop = True
+                        break
+                    pending = m
+                    continue
+                rec = logschemas.migrate_step(m[2])
+                if core is None:
+                    cfg_att = [a for a in attachments if a.name == "config.json"]
+                    if not cfg_att:
+                        raise cli.InputError(f"{path} has no config.json attachment: it was not written by "
+                                             "mrd-controller (or the attachment was lost); cannot rebuild the "
+                                             "controller")
+                    cfg, eff = load_logged_config(bytes(cfg_att[-1].data), path, overrides)
+                    try:
+                        core = twin.make_core(core_config(eff), backend)
+                    except ValueError as e:
+                        raise cli.UsageError(f"configuration: {e}") from None
+                    law = eff["controller.law"]
+                    dt_s = eff["timing.period_ms"] * 1e-3
+                    res.law, res.dt_s = law, dt_s
+                    first = rec.get("step")
+                    if first != 0:
+                        raise cli.InputError(f"{path} starts at step {first}, not 0 (a file continued after a log "
+                                             "rotation?): the controller's state at that step is not in it; replay "
+                                             "the run's first file")
+                    if whatif and out_path is not None:
+                        writer = _WhatIfWriter(Path(out_path), path, eff, overrides, attachments, metadata)
+                if pending is None or pending[2].get("counter") != rec.get("counter") or rec.get("step") != n:
+                    res.gap = (f"step record {rec.get('step')} (counter {rec.get('counter')}) does not follow its "
+                               f"sample (expected step {n} right after its /controller/sample): messages are missing "
+                               "from the log")
+                    stop = True
+                    break
+                sd = pending[2]
+                try:
+                    s = sample_from_dict(sd)
+                except ValueError as e:
+                    raise cli.InputError(f"{path}: step {n}: {e}") from None
+                if r is None:
+                    # the core's time input as the daemon derived it from the counters (older logs: the period)
+                    sdt = sd.get("dt_s")
+                    r = core.step(float(sdt) if isinstance(sdt, (int, float)) else dt_s, s,
+                                  bool(sd.get("restart", False)))
+                out = step_record(n, s, r, law)
+                r = None
+                if whatif:
+                    stats.add(n, rec, out)
+                    if writer is not None:
+                        writer.write(pending, out, m[1])
+                else:
+                    dd = diff(rec, out)
+                    if dd:
+                        res.differing_steps += 1
+                        for x in dd:
+                            key = x.path.split("[")[0]
+                            res.field_counts[key] = res.field_counts.get(key, 0) + 1
+                        if res.first is None:
+                            res.first = Divergence(n, s.counter, m[1], dd, sd,
+                                                   [_full_history(h, law) for h in history])
+                    if context:
+                        history.append((n, s.counter, rec, out))
+                pending = None
+                n += 1
+                if progress is not None and not n & 1023:
+                    now = time.perf_counter()
+                    if now >= t_progress:
+                        progress(n, expected, now - t_start)
+                        t_progress = now + PROGRESS_PERIOD_S
+            if stop:
+                break
     finally:
         res.steps = n
         res.elapsed_s = time.perf_counter() - t_start

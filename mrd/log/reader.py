@@ -16,11 +16,11 @@ from dataclasses import dataclass, field
 from typing import IO, Any, Callable, Iterable, Iterator
 
 import orjson
-from mcap.records import Attachment, Channel, Message, Metadata, Schema, Statistics
+from mcap.records import Attachment, Channel, Metadata, Schema, Statistics
 
 from mrd import logschemas
 from mrd.log.format import LogError
-from mrd.log.records import is_file, open_checked, records
+from mrd.log.records import MessageRecord, SkippedMessages, is_file, open_checked, records
 
 __all__ = ["LogReadReport", "LogMessage", "LogAttachment", "LogReadResult", "iter_messages", "iter_log",
            "read_log", "read_attachments", "read_metadata"]
@@ -108,46 +108,63 @@ def iter_messages(path: str | os.PathLike | IO[bytes], topics: Iterable[str] | N
 
 def _decoded(path: str | os.PathLike | IO[bytes], wanted: set[str] | None, rep: LogReadReport,
              side: Callable[[Any], None] | None = None, expand: bool = True) -> Iterator[LogMessage]:
-    """Decode the messages of `path`; `side` receives every Attachment and Metadata record."""
+    """Decode the messages of `path`; `side` receives every Attachment and Metadata record.
+
+    The messages of channels whose topic is not wanted (and not expanded into a wanted one) are only
+    counted: `records` skips them without copying their bodies (most of a controller log's records are
+    /can/rx and /can/tx frames, which replay does not read)."""
     schemas: dict[int, str] = {}
     channels: dict[int, tuple[str, str, Any]] = {}
+    skip: set[int] = set()         # channel ids whose messages records() only counts
     loads = orjson.loads           # ~2 us per message against ~12 us for the standard library
+    new = tuple.__new__            # LogMessage(...) without its Python-level __new__ (~0.7 us a message)
     expanders = logschemas.EXPANDERS if expand else {}
-    for rec in records(path, rep):
-        if isinstance(rec, Message):
-            ch = channels.get(rec.channel_id)
+    topics = rep.topics
+    for rec in records(path, rep, skip):
+        if type(rec) is MessageRecord:
+            ch = channels.get(rec[0])
             if ch is None:
                 continue  # a channel record lost with a damaged chunk
             topic, schema_name, exp = ch
             rep.messages_in_file += 1
-            rep.topics[topic] = rep.topics.get(topic, 0) + 1
+            topics[topic] = topics.get(topic, 0) + 1
             if exp is not None and (wanted is None or topic not in wanted):
                 fn, made = exp
                 if wanted is not None and not (made & wanted):
                     continue
                 try:
-                    parts = fn(loads(rec.data))
+                    parts = fn(loads(rec[4]))
                 except (ValueError, KeyError, IndexError, TypeError):   # not JSON, or not the compact shape
                     rep.bad_json += 1
                     continue
                 for t2, name2, d2 in parts:
-                    rep.topics[t2] = rep.topics.get(t2, 0) + 1
+                    topics[t2] = topics.get(t2, 0) + 1
                     if wanted is None or t2 in wanted:
                         rep.messages += 1
-                        yield LogMessage(t2, rec.log_time, d2, rec.sequence, name2)
+                        yield new(LogMessage, (t2, rec[2], d2, rec[1], name2))
                 continue
             if wanted is not None and topic not in wanted:
                 continue
             try:
-                data = loads(rec.data)
+                data = loads(rec[4])
             except ValueError:   # orjson.JSONDecodeError is a ValueError
                 rep.bad_json += 1
                 continue
             rep.messages += 1
-            yield LogMessage(topic, rec.log_time, data, rec.sequence, schema_name)
+            yield new(LogMessage, (topic, rec[2], data, rec[1], schema_name))
+        elif isinstance(rec, SkippedMessages):
+            for cid, k in rec.counts.items():
+                topic = channels[cid][0]
+                rep.messages_in_file += k
+                topics[topic] = topics.get(topic, 0) + k
         elif isinstance(rec, Channel):
             name = schemas.get(rec.schema_id, "")
-            channels[rec.id] = (rec.topic, name, expanders.get(name))
+            exp = expanders.get(name)
+            channels[rec.id] = (rec.topic, name, exp)
+            if wanted is not None and rec.topic not in wanted and (exp is None or not (exp[1] & wanted)):
+                skip.add(rec.id)
+            else:
+                skip.discard(rec.id)
         elif isinstance(rec, Schema):
             schemas[rec.id] = rec.name
         elif isinstance(rec, Statistics):

@@ -12,16 +12,18 @@ per controller step), and it raises at the first damage.
 
 from __future__ import annotations
 
+import collections
 import os
 import struct
-from typing import IO, Any, Iterator
+import threading
+from typing import IO, Any, Container, Iterator, NamedTuple
 
 from mcap.exceptions import McapError
-from mcap.records import Attachment, Channel, Footer, Message, Metadata, Schema, Statistics
+from mcap.records import Attachment, Channel, Footer, Metadata, Schema, Statistics
 
 from mrd.log.format import LogError
 
-__all__ = ["open_checked", "records", "is_file", "TRUNCATION_ERRORS"]
+__all__ = ["open_checked", "records", "is_file", "MessageRecord", "SkippedMessages", "TRUNCATION_ERRORS"]
 
 
 def _truncation_errors() -> tuple[type[BaseException], ...]:
@@ -96,6 +98,7 @@ def open_checked(src: Any) -> IO[bytes]:
 
 _MAGIC = b"\x89MCAP0\r\n"
 _REC_HEAD = struct.Struct("<BQ")            # opcode, record length
+_REC_HEAD_CH = struct.Struct("<BQH")        # the same and a message record's channel id
 _CHUNK_HEAD = struct.Struct("<QQQII")       # start, end, uncompressed size, uncompressed crc, compression len
 _MSG_HEAD = struct.Struct("<HIQQ")          # channel id, sequence, log time, publish time
 _OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 0x02, 0x03, 0x04, 0x05, 0x06
@@ -110,10 +113,16 @@ def _parse(cls: Any, body: bytes) -> Any:
     return cls.read(ReadDataStream(BytesIO(body)))
 
 
+_per_thread = threading.local()      # one zstd decompressor per thread: making one costs ~30 us, a chunk's data ~60 us
+
+
 def _decompress(compression: str, data: bytes, size: int) -> bytes:
     if compression == "zstd":
-        import zstandard
-        return zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
+        dec = getattr(_per_thread, "zstd", None)
+        if dec is None:
+            import zstandard
+            dec = _per_thread.zstd = zstandard.ZstdDecompressor()
+        return dec.decompress(data, max_output_size=size)
     if compression == "lz4":
         import lz4.frame
         return lz4.frame.decompress(data)
@@ -158,25 +167,63 @@ def _chunk_records(body: bytes) -> Iterator[Any]:
     data, bad = _chunk_data(body)
     if bad:
         raise McapError(bad)
-    return _records_of(data)
+    return iter(_records_of(data))
 
 
-def _records_of(data: bytes) -> Iterator[Any]:
-    head, msg_head = _REC_HEAD.unpack_from, _MSG_HEAD.unpack_from
+class MessageRecord(NamedTuple):
+    """A Message record as `records` yields it: the fields of mcap's `Message`, in a named tuple that is
+    ~5x cheaper to build than that dataclass (a replay reads one or two a controller step)."""
+    channel_id: int
+    sequence: int
+    log_time: int
+    publish_time: int
+    data: bytes
+
+
+class SkippedMessages:
+    """What `records(..., skip=...)` left out of one chunk (or one unchunked message): the number of
+    message records per channel id. Their bodies were not copied, nor Message records built (~1 us each:
+    a replay skips 3 of the 4 records of a compact log's step, the /can/rx and /can/tx frames)."""
+    __slots__ = ("counts",)
+
+    def __init__(self, counts: dict[int, int]):
+        self.counts = counts
+
+    def __repr__(self) -> str:
+        return f"SkippedMessages({self.counts!r})"
+
+
+def _records_of(data: bytes, skip: Container[int] = (), skipped: list[int] | None = None) -> list[Any]:
+    """The Schema, Channel and Message records of uncompressed chunk records `data`; the messages of
+    channels in `skip` are not built, their channel ids go to `skipped`. Raises on an overrun (and on a
+    cut message header, with or without `skip`)."""
+    head, head_ch, msg_head = _REC_HEAD.unpack_from, _REC_HEAD_CH.unpack_from, _MSG_HEAD.unpack_from
+    new, msg = tuple.__new__, MessageRecord
+    out: list[Any] = []
+    append = out.append
     pos, n = 0, len(data)
     while pos < n:
-        op, ln = head(data, pos)
-        pos += 9
+        if pos + 11 <= n:
+            op, ln, ch = head_ch(data, pos)
+        else:
+            op, ln = head(data, pos)
+            ch = None
         if op == _OP_MESSAGE:
-            ch, seq, lt, pt = msg_head(data, pos)
-            yield Message(channel_id=ch, sequence=seq, log_time=lt, publish_time=pt, data=data[pos + 22:pos + ln])
+            if ch in skip:
+                if pos + 31 > n:
+                    raise struct.error("message record header cut")
+                skipped.append(ch)
+            else:
+                ch, seq, lt, pt = msg_head(data, pos + 9)
+                append(new(msg, (ch, seq, lt, pt, data[pos + 31:pos + 9 + ln])))
         elif op == _OP_CHANNEL:
-            yield _parse(Channel, data[pos:pos + ln])
+            append(_parse(Channel, data[pos + 9:pos + 9 + ln]))
         elif op == _OP_SCHEMA:
-            yield _parse(Schema, data[pos:pos + ln])
-        pos += ln
+            append(_parse(Schema, data[pos + 9:pos + 9 + ln]))
+        pos += 9 + ln
     if pos != n:
         raise McapError("chunk records overrun the chunk")
+    return out
 
 
 def _resync(f: IO[bytes], start: int, size: int, report: Any) -> int | None:
@@ -242,13 +289,14 @@ def _summary_channels(f: IO[bytes], size: int) -> tuple[list[Any], bool]:
         f.seek(8)
 
 
-def records(path: str | os.PathLike | IO[bytes], report: Any) -> Iterator[Any]:
+def records(path: str | os.PathLike | IO[bytes], report: Any, skip: Container[int] = ()) -> Iterator[Any]:
     """Yield the MCAP records of `path` in file order; stop quietly at a cut end, skip damage.
 
     `path` may be an open binary file object (rewound when seekable; left open): every reader here
     takes one, like python-can's readers.
 
-    Chunk contents come out as their Schema, Channel and Message records; message indexes and other
+    Chunk contents come out as their Schema, Channel and Message records (messages as `MessageRecord`
+    named tuples, the other records as mcap's dataclasses); message indexes and other
     summary-only records are skipped. LogError (one line) when the file is missing, empty or not
     MCAP. Sets report.complete when the footer (and trailing magic) is reached, report.truncated and
     report.error when the file ends early. CRCs are checked: a chunk that fails its CRC, its
@@ -258,7 +306,10 @@ def records(path: str | os.PathLike | IO[bytes], report: Any) -> Iterator[Any]:
     Channel records of a closed file's summary are yielded first, so a damaged chunk does not take the
     topics of later messages with it.
     A small struct-based parser rather than mcap's StreamReader, which costs ~40 us per message
-    record in pure Python (replay reads ~5 records per controller step).
+    record in pure Python (replay reads ~4 records per controller step).
+    skip: channel ids whose messages are not yielded (the caller may add to it while it iterates; it
+    applies from the next chunk on): each chunk's skipped messages come out as one `SkippedMessages`
+    after its other records, so the caller can still count them. Damage is found as without it.
     """
     import zlib
     import contextlib
@@ -318,7 +369,13 @@ def records(path: str | os.PathLike | IO[bytes], report: Any) -> Iterator[Any]:
                         data, bad = b"", f"{type(e).__name__}: {e}" if str(e) else type(e).__name__
                     if bad is None:
                         try:
-                            recs = list(_records_of(data))
+                            if skip:
+                                ids: list[int] = []
+                                recs = _records_of(data, skip, ids)
+                                if ids:
+                                    recs.append(SkippedMessages(dict(collections.Counter(ids))))
+                            else:
+                                recs = _records_of(data)
                         except TRUNCATION_ERRORS as e:
                             bad = f"records do not parse ({type(e).__name__})"
                     if bad is not None:
@@ -328,7 +385,7 @@ def records(path: str | os.PathLike | IO[bytes], report: Any) -> Iterator[Any]:
                         recs = ()
                 elif op == _OP_MESSAGE:
                     ch, seq, lt, pt = _MSG_HEAD.unpack_from(body, 0)
-                    recs = [Message(channel_id=ch, sequence=seq, log_time=lt, publish_time=pt, data=body[22:])]
+                    recs = [SkippedMessages({ch: 1}) if ch in skip else MessageRecord(ch, seq, lt, pt, body[22:])]
                 elif op in _PARSED:
                     recs = [_parse(_PARSED[op], body)]
                 else:
