@@ -19,6 +19,7 @@ import importlib.util
 import io
 import json
 import math
+import re
 import time
 from pathlib import Path
 
@@ -320,7 +321,8 @@ def test_every_message_validates_against_its_stored_schema(fresh_run):
 # never call a differing pair equal, and must accept the common matching records
 _scalar = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-5, 5), st.sampled_from(["a", "b"]),
                     st.booleans(), st.none(), st.just(0.0), st.just(-0.0))
-_value = st.one_of(_scalar, st.lists(st.one_of(st.floats(allow_nan=False), st.none(), st.just(-0.0)), max_size=3),
+_value = st.one_of(_scalar, st.lists(st.one_of(st.floats(allow_nan=False), st.none(), st.just(-0.0), st.booleans(),
+                                               st.integers(0, 1)), max_size=3),
                    st.dictionaries(st.sampled_from(["x", "y"]), _scalar, max_size=2))
 _record = st.dictionaries(st.sampled_from(["s1", "W_hat", "mode", "step", "timing", "faults"]), _value, max_size=5)
 
@@ -335,6 +337,307 @@ def test_the_fast_exact_path_agrees_with_the_full_diff(a, b, same):
     full = c.diff(a, b, fast=False)
     if c._same_exact(a, b):
         assert full == [], (a, b, full)
-    if same and not full and all(type(v) in (float, int, str) or (type(v) is list and all(type(x) is float for x in v))
+    if same and not full and all(type(v) in (float, int, str) or (type(v) is list and all(type(x) in (float, bool)
+                                                                                      for x in v))
                                  for k, v in a.items() if k != "timing"):
         assert c._same_exact(a, b)          # the common records take the fast path
+
+
+# ------------------------------------------------------------------------------ the compact records' fast path
+# A compact log (log.record=compact, the daemon's default) replays through tools.core_replay's fast path:
+# its arrays are compared with the core's result directly, and only a step it cannot vouch for is
+# expanded and diffed by the Comparator. These tests guard that the fast path never lets a difference
+# through and that what it reports is what the full way (the reader's expansion + Comparator.diff of
+# every step, which a Comparator subclass forces) reports, to the byte.
+from mrd import logschemas  # noqa: E402
+from mrd.log.reader import iter_messages  # noqa: E402
+from service.daemon import step_record  # noqa: E402
+from tools.core_replay import compact_matches  # noqa: E402
+
+COMPACT = logschemas.TOPIC_STEP_COMPACT
+
+
+class FullWayComparator(Comparator):
+    """The default exact comparator, but not the default class: replay then takes the full way."""
+
+
+def rewrite_compact(src: Path, dst: Path, edit=lambda d: d) -> Path:
+    """Copy `src` message for message as stored (compact records stay compact), through McapLog, passing
+    each compact record through `edit`."""
+    atts, meta = [], {}
+
+    def side(rec):
+        if type(rec).__name__ == "Attachment":
+            atts.append((rec.name, bytes(rec.data), rec.media_type))
+        else:
+            meta[rec.name] = dict(rec.metadata)
+
+    msgs = list(iter_messages(src, expand=False, on_record=side))
+    log = McapLog(dst.parent, dst.name, on_full="block", attachments=atts, metadata=meta.get("mrd.run", {}))
+    for m in msgs:
+        if m.topic == "/events" and m.data.get("kind") == "log_close":
+            continue
+        d = json.loads(json.dumps(m.data))
+        log.write(m.topic, edit(d) if m.topic == COMPACT else d, m.log_time_ns)
+    log.close()
+    return dst
+
+
+def _both_ways(path: Path, context: int = 3):
+    fast, full = rp.replay(path, context=context), rp.replay(path, comparator=FullWayComparator(), context=context)
+    return fast, full
+
+
+def _same_result(fast, full) -> None:
+    wall = {"elapsed_s", "steps_per_s", "realtime_factor"}
+    a = {k: v for k, v in fast.as_dict().items() if k not in wall}
+    b = {k: v for k, v in full.as_dict().items() if k not in wall}
+    assert a == b
+    if full.first is not None:
+        assert repr(fast.first) == repr(full.first)     # the sample, the diffs, the steps before (NaN != NaN)
+        assert fast.first.format(Comparator()) == full.first.format(Comparator())
+
+
+def test_compact_log_replays_on_the_fast_path(fresh_run, monkeypatch):
+    """The fresh (compact) log replays without a Comparator.diff after the first step: the fast path is
+    what runs; and the full way over the same log matches too."""
+    ctrl = fresh_run[0]
+    assert COMPACT in {m.topic for m in iter_messages(ctrl, expand=False)}
+    calls = []
+    real = Comparator.diff
+    monkeypatch.setattr(Comparator, "diff", lambda self, a, b, fast=True: calls.append(1) or real(self, a, b, fast))
+    res = rp.replay(ctrl)
+    assert res.matched and res.steps == 301 and len(calls) <= 1
+    calls.clear()
+    full = rp.replay(ctrl, comparator=FullWayComparator())
+    assert full.matched and len(calls) == 301
+
+
+def _field_cases():
+    """(key, index) of every field of a compact record (index None for a scalar)."""
+    cases = [("k", None), ("c", None), ("rs", None), ("f", None), ("m", None)]
+    cases += [("in", i) for i in range(7)] + [("out", i) for i in range(11)]
+    cases += [("fd", i) for i in range(3)] + [("fc", i) for i in range(4)] + [("t", i) for i in range(3)]
+    return cases
+
+
+_OUT_PATHS = ["s1", "current_cmd_a", "theta_hat[0]", "theta_hat[1]", "theta_hat[2]", "W_hat[0]", "W_hat[1]",
+              "W_hat[2]", "W_hat[3]", "excitation", "excitation_control"]
+
+
+def _alter(v):
+    """The smallest change of a logged value: one ulp up for a float, +1 for an int, the other bool, another
+    mode."""
+    if isinstance(v, bool):
+        return not v
+    if isinstance(v, float):
+        return math.nextafter(v, math.inf)
+    if isinstance(v, int):
+        return v + 1
+    if isinstance(v, str):
+        return "passive"
+    raise AssertionError(f"unexpected logged value {v!r}")
+
+
+@pytest.mark.parametrize("key,index", _field_cases(), ids=lambda x: str(x))
+def test_a_one_ulp_change_in_any_compact_field_is_found_as_the_full_way_finds_it(fresh_run, tmp_path, key, index):
+    ctrl = fresh_run[0]
+    k = 150
+
+    def edit(d):
+        if d["k"] == k:
+            if index is None:
+                d[key] = _alter(d[key])
+            else:
+                d[key][index] = _alter(d[key][index])
+        return d
+
+    fast, full = _both_ways(rewrite_compact(ctrl, tmp_path / "altered.mcap", edit))
+    _same_result(fast, full)
+    if key == "out":           # an output: that field at that step, nothing else
+        assert (fast.first.step, [x.path for x in fast.first.diffs]) == (k, [_OUT_PATHS[index]])
+        assert fast.differing_steps == 1 and [b[0] for b in fast.first.before] == [k - 3, k - 2, k - 1]
+    elif key in ("fd", "fc"):
+        name = "frozen_damper" if key == "fd" else "frozen_control"
+        assert (fast.first.step, [x.path for x in fast.first.diffs]) == (k, [f"{name}[{index}]"])
+    elif key in ("f", "m"):
+        assert (fast.first.step, [x.path for x in fast.first.diffs]) == (k, ["faults" if key == "f" else "mode"])
+    elif key == "k":           # the step index jumps: a gap, the steps before it compared
+        assert fast.gap and fast.steps == k and fast.matched
+    elif key in ("c", "t"):    # the counter is the sample's and the step's alike; timing is ignored
+        assert fast.matched and fast.steps == 301
+    elif key == "rs":          # a restart moves the filters
+        assert fast.first.step == k
+    # an input changed by one ulp (in[0..6]) may or may not move an output's bits: the same either way
+
+
+@pytest.mark.parametrize("change", ["negative_zero", "negative_zero_among_zeros", "null", "from_null"])
+def test_sign_of_zero_and_null_changes_are_found(fresh_run, tmp_path, change):
+    """-0.0 for a logged 0.0 (the command at 0 A), null (a logged NaN) for a number, and a number for a
+    logged null (a baseline's W_hat, NaN) all diverge at that step, as on the full way."""
+    if change == "from_null":
+        ctrl, _, _ = regen.lockstep_run(tmp_path / "sky", RUN_S, plant_log=False,
+                                        controller_overrides=["controller.law=skyhook"])
+        recs = [m.data for m in iter_messages(ctrl, [COMPACT])]
+        assert all(x is None for x in recs[150]["out"][5:9])
+        fast, full = _both_ways(ctrl)
+        assert fast.matched and full.matched and fast.steps == 301     # nulls match the replayed NaN
+        k, i, new = 150, 6, 0.0
+    else:
+        ctrl = fresh_run[0]
+        recs = [m.data for m in iter_messages(ctrl, [COMPACT])]
+        if change.startswith("negative_zero"):      # a step with one zero output, or with several
+            one = change == "negative_zero"
+            k, i = next((j, d["out"].index(0.0)) for j, d in enumerate(recs) if j > 10
+                        and (d["out"].count(0.0) == 1 if one else d["out"].count(0.0) >= 2))
+            new = -0.0
+        else:
+            k, i, new = 150, 0, None
+
+    def edit(d):
+        if d["k"] == k:
+            d["out"][i] = new
+        return d
+
+    fast, full = _both_ways(rewrite_compact(ctrl, tmp_path / "altered.mcap", edit))
+    _same_result(fast, full)
+    assert (fast.first.step, [x.path for x in fast.first.diffs]) == (k, [_OUT_PATHS[i]])
+    assert fast.differing_steps == 1
+
+
+def test_the_fast_path_report_equals_the_full_way_on_full_and_compact_logs(fresh_run, tmp_path):
+    """One altered command in a compact log and in its full copy: the same report through mrd-replay's CLI
+    (exit 1, same stderr) and the same result on either way; no context and a long context too."""
+    ctrl = fresh_run[0]
+    k = 200
+
+    def edit(d):
+        if d["k"] == k:
+            d["out"][1] = math.nextafter(d["out"][1], -math.inf)
+        return d
+
+    compact = rewrite_compact(ctrl, tmp_path / "compact.mcap", edit)
+    full = rewrite(compact, tmp_path / "full.mcap")               # the same records, expanded
+    assert COMPACT not in {m.topic for m in iter_messages(full, expand=False)}
+    errs = []
+    for path in (compact, full):
+        for context in (0, 3, 50):
+            fast, slow = _both_ways(path, context)
+            _same_result(fast, slow)
+            assert fast.first.step == k and len(fast.first.before) == min(context, k)
+        rc, _, err = run_cli([str(path), "--context", "5"])
+        assert rc == 1
+        errs.append(re.sub(r"[\d.]+ s, [\d,]+ steps/s, [\d.]+x real time", "SPEED", err.replace(str(path), "LOG")))
+    assert errs[0] == errs[1] and f"first divergence at step {k} " in errs[0]
+
+
+# compact_matches on its own: it may say "equal" only where Comparator.diff of the full records finds
+# nothing, whatever the logged and replayed values (one-ulp changes, the sign of zero, NaN payloads,
+# infinities, null, bools and ints in place of floats)
+def _nan(payload: int) -> float:
+    import struct
+    return struct.unpack("<d", struct.pack("<Q", 0x7FF8000000000000 | payload))[0]
+
+
+_out_value = st.one_of(st.floats(), st.just(0.0), st.just(-0.0), st.none(), st.booleans(), st.integers(-1, 2),
+                       st.sampled_from([_nan(1), _nan(0x5555), -math.inf, math.inf, 1.0]))
+
+
+@settings(max_examples=500, deadline=None)
+@given(base=st.lists(st.floats(allow_nan=False, allow_infinity=False), min_size=11, max_size=11),
+       edits=st.dictionaries(st.integers(0, 10), _out_value, max_size=3),
+       replayed_edits=st.dictionaries(st.integers(0, 10), _out_value, max_size=2),
+       fd=st.lists(st.booleans(), min_size=3, max_size=3), fc=st.lists(st.booleans(), min_size=4, max_size=4),
+       flag_edit=st.sampled_from([None, "fd", "fc", "fd_int", "faults", "faults_bool", "mode", "x5_bool", "x5_null"]),
+       baseline=st.booleans(), zeros=st.lists(st.integers(0, 10), max_size=3),
+       flip=st.sampled_from([None, "logged", "replayed"]))
+def test_compact_matches_never_calls_a_difference_equal(base, edits, replayed_edits, fd, fc, flag_edit, baseline,
+                                                        zeros, flip):
+    from cores.controller import StepResult
+    from mrd.wire.frames import Sample
+
+    rep = list(base)
+    for i in zeros:                          # zeros (the command at 0 A is common), one of them flipped
+        rep[i] = 0.0
+    if baseline:
+        rep[5:9] = [math.nan] * 4
+    for i, v in replayed_edits.items():      # the core's result may hold NaN payloads, infinities
+        if type(v) is float:
+            rep[i] = v
+    r = StepResult(current_a=rep[1], s1=rep[0], theta=tuple(rep[2:5]), W=() if baseline else tuple(rep[5:9]),
+                   excitation=rep[9], excitation_control=rep[10], frozen=any(fd), faults=4,
+                   frozen_damper=tuple(fd), frozen_control=tuple(fc))
+    # the logged record as the daemon writes it (non-finite -> null), then edited
+    logged_out = [None if not math.isfinite(v) else v for v in rep]
+    for i, v in edits.items():
+        logged_out[i] = None if type(v) is float and not math.isfinite(v) else v
+    if zeros and flip is not None:
+        if flip == "logged" and type(logged_out[zeros[0]]) is float:
+            logged_out[zeros[0]] = -logged_out[zeros[0]]
+        elif flip == "replayed":
+            rep[zeros[0]] = -rep[zeros[0]]
+            r = r._replace(s1=rep[0], current_a=rep[1], theta=tuple(rep[2:5]), excitation=rep[9],
+                           excitation_control=rep[10], W=() if baseline else tuple(rep[5:9]))
+    x = [0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 1e-3]
+    d = {"k": 7, "c": 3, "in": x, "rs": False, "out": logged_out, "fd": list(fd), "fc": list(fc), "f": 4,
+         "m": "adaptive", "t": [1, 2, 3]}
+    if flag_edit == "fd":
+        d["fd"][0] = not d["fd"][0]
+    elif flag_edit == "fc":
+        d["fc"][3] = not d["fc"][3]
+    elif flag_edit == "fd_int":
+        d["fd"][1] = int(d["fd"][1])
+    elif flag_edit == "faults":
+        d["f"] = 5
+    elif flag_edit == "faults_bool":
+        d["f"] = True
+        r = r._replace(faults=1)
+    elif flag_edit == "mode":
+        d["m"] = "skyhook"
+    elif flag_edit == "x5_bool":
+        d["in"] = x[:5] + [True, 1e-3]
+    elif flag_edit == "x5_null":
+        d["in"] = x[:5] + [None, 1e-3]
+    (_, _, sd), (_, _, logged) = logschemas.expand_step_compact(json.loads(json.dumps(d)))
+    s = rp.sample_from_dict(sd)
+    full = Comparator().diff(logged, step_record(7, s, r, "adaptive"), fast=False)
+    fast = compact_matches(json.loads(json.dumps(d)), r, "adaptive")
+    if fast:
+        assert full == [], (d, r, full)
+    if not full and not edits and flag_edit in (None, "x5_null") and not replayed_edits and flip is None:
+        assert fast                          # a record as the daemon wrote it takes the fast path
+
+
+def test_compact_matches_on_nan_bits_and_zero_signs():
+    """Direct cases: a logged null matches a NaN result whatever its payload (the log cannot hold NaN
+    bits; Comparator's rule); a logged number never matches a NaN; 0.0 and -0.0 differ both ways; one ulp
+    differs."""
+    from cores.controller import StepResult
+
+    def res(**k):
+        base = dict(current_a=0.0, s1=0.5, theta=(1.5, 2.0, 3.0), W=(4.0, 5.0, 6.0, 7.0), excitation=0.25,
+                    excitation_control=0.125, frozen=False, faults=0, frozen_damper=(False,) * 3,
+                    frozen_control=(False,) * 4)
+        return StepResult(**{**base, **k})
+
+    def rec(out):
+        return {"k": 0, "c": 0, "in": [0.0] * 6 + [1e-3], "rs": False, "out": out, "fd": [False] * 3,
+                "fc": [False] * 4, "f": 0, "m": "adaptive"}
+
+    out = [0.5, 0.0, 1.5, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 0.25, 0.125]
+    assert compact_matches(rec(list(out)), res(), "adaptive")
+    assert not compact_matches(rec([0.5, -0.0] + out[2:]), res(), "adaptive")        # the one zero
+    assert not compact_matches(rec(list(out)), res(current_a=-0.0), "adaptive")
+    two = out[:5] + [0.0] + out[6:]                                                 # two zeros, either flipped
+    assert compact_matches(rec(list(two)), res(W=(0.0, 5.0, 6.0, 7.0)), "adaptive")
+    assert not compact_matches(rec(list(two)), res(W=(-0.0, 5.0, 6.0, 7.0)), "adaptive")
+    assert not compact_matches(rec(two[:1] + [-0.0] + two[2:]), res(W=(0.0, 5.0, 6.0, 7.0)), "adaptive")
+    assert not compact_matches(rec(out[:2] + [1.0] + out[3:]), res(), "adaptive")      # 1.0 for 1.5
+    assert compact_matches(rec(out[:2] + [1.0] + out[3:]), res(theta=(1.0, 2.0, 3.0)), "adaptive")
+    assert not compact_matches(rec([math.nextafter(0.5, 1.0)] + out[1:]), res(), "adaptive")
+    for payload in (1, 0x5555, 0x7FFFFFFFFFFFF):
+        assert compact_matches(rec(out[:9] + [None, 0.125]), res(excitation=_nan(payload)), "adaptive")
+        assert not compact_matches(rec(list(out)), res(excitation=_nan(payload)), "adaptive")
+    assert compact_matches(rec(out[:9] + [None, 0.125]), res(excitation=-math.inf), "adaptive")
+    assert not compact_matches(rec(out[:2] + [True] + out[3:]), res(theta=(1.0, 2.0, 3.0)), "adaptive")
+    assert not compact_matches(rec(out[:1] + [False] + out[2:]), res(), "adaptive")

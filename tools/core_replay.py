@@ -42,7 +42,7 @@ def sample_from_dict(d: dict) -> Sample:
 # two full records would find no difference (exact compare: bit for bit, the sign of zero counts, a
 # logged null matches a non-finite result). Any record it cannot vouch for (a difference, an unusual
 # type, a missing field) goes the full way with the core's result it already has, so a divergence is
-# reported as before; tests/test_replay.py checks both against each other field by field.
+# reported as before; tests/test_replay.py checks both against each other, field by field.
 
 def fast_path_applies(comparator: Comparator, whatif: bool) -> bool:
     """The fast path stands in for the default exact Comparator only (not tolerances, other ignored
@@ -56,7 +56,78 @@ def _measurement_type():
     return Measurement
 
 
-def _compact_matches(logged: list, replayed: list) -> bool:
+def compact_inputs(d: Any, n: int, dt_s: float, measurement: type) -> tuple | None:
+    """(dt, measurement, restart): what the core steps on for compact record `d` at step `n`, as the full
+    way (sample_from_dict, the logged dt or the period `dt_s`) gives it; None when the fast path cannot
+    take the record: not the shape expand_step_compact reads, not step `n` (a gap), a sample field that
+    is neither a number nor null (the full way then says what is wrong)."""
+    try:
+        x, o, k, c, t = d["in"], d["out"], d["k"], d["c"], d.get("t")
+        _ = d["rs"], d["fd"], d["fc"], d["f"], d["m"]             # expand_step_compact reads them too
+    except (KeyError, TypeError, AttributeError):
+        return None
+    if not (type(x) is list and len(x) == 7 and type(o) is list and len(o) == 11 and type(k) is int and k == n
+            and type(c) is int and (t is None or (type(t) is list and len(t) >= 3))):
+        return None
+    try:
+        try:
+            meas = _new(measurement, map(float, x[:6]))
+        except TypeError:                                        # null (NaN) in the sample
+            meas = _new(measurement, [math.nan if v is None else float(v) for v in x[:6]])
+    except (TypeError, ValueError):
+        return None
+    sdt = x[6]
+    return (sdt if type(sdt) is float else float(sdt) if isinstance(sdt, (int, float)) else dt_s), meas, bool(d["rs"])
+
+
+_new = tuple.__new__
+_NAN4 = (math.nan,) * 4
+
+
+def compact_matches(d: dict, r, law: str) -> bool:
+    """True only when the step record expanded from compact record `d` (one `compact_inputs` took) and
+    `step_record(n, sample, r, law)` have no difference for the exact Comparator (timing ignored): the
+    outputs bit for bit (the sign of zero counts, a logged null matches a non-finite result), the flags
+    the same bools, the same fault bits and mode. The sample, step and counter fields match by
+    construction (the replayed record is built from them). False for anything it is not sure of."""
+    o, x5, fd, fc, f, mode = d["out"], d["in"][5], d["fd"], d["fc"], d["f"], d["m"]
+    w = r.W
+    ro = [r.s1, r.current_a, *r.theta, *(w or _NAN4), r.excitation, r.excitation_control]
+    if o == ro and 1.0 not in o:              # equal as numbers (== calls 0.0 and -0.0, 1.0 and True equal)
+        zeros = o.count(0.0)
+        if zeros == 1:                         # the common case: the command at 0 A
+            i = o.index(0.0)
+            a = o[i]
+            same = type(a) is float and _copysign(1.0, a) == _copysign(1.0, ro[i])
+        else:
+            same = zeros == 0 or _zeros_same(o, ro)
+    else:
+        same = False
+    if not same and not _floats_same(o, ro):
+        return False
+    rfd, rfc, rf = r.frozen_damper, r.frozen_control, r.faults
+    return (len(ro) == 11 and len(w) in (0, 4) and (type(x5) is float or x5 is None)
+            and type(fd) is list and len(fd) == len(rfd) and all(map(_is, fd, rfd))   # the bool singletons
+            and type(fc) is list and len(fc) == len(rfc) and all(map(_is, fc, rfc))
+            and type(f) is int and type(rf) is int and f == rf and type(mode) is str and mode == law)
+
+
+_copysign, _is = math.copysign, operator.is_
+
+
+def _zeros_same(logged: list, replayed: list) -> bool:
+    """For arrays already equal element by element (`==`): True when every zero of `logged` is a float
+    with the sign of the replayed one."""
+    i = -1
+    for _ in range(logged.count(0.0)):
+        i = logged.index(0.0, i + 1)
+        a = logged[i]
+        if type(a) is not float or _copysign(1.0, a) != _copysign(1.0, replayed[i]):
+            return False
+    return True
+
+
+def _floats_same(logged: list, replayed: list) -> bool:
     """Exact equality of the logged `out` array (floats or null) with the replayed values, element by
     element, as Comparator._diff decides it for a float field; False for anything else."""
     copysign, isfinite = math.copysign, math.isfinite
@@ -67,20 +138,6 @@ def _compact_matches(logged: list, replayed: list) -> bool:
             if type(b) is not float or a != b or (a == 0.0 and copysign(1.0, a) != copysign(1.0, b)):
                 return False
         elif a is not None or type(b) is not float or isfinite(b):     # null: logged NaN or infinity
-            return False
-    return True
-
-
-def _zeros_same(logged: list, replayed: list) -> bool:
-    """For arrays already equal element by element (`==`, which calls 0.0 and -0.0 equal): True when
-    every zero of `logged` is a float with the sign of the replayed one (the current command sits at
-    0 A in about half the steps of a run, so this is common)."""
-    copysign = math.copysign
-    i = -1
-    for _ in range(logged.count(0.0)):
-        i = logged.index(0.0, i + 1)
-        a = logged[i]
-        if type(a) is not float or copysign(1.0, a) != copysign(1.0, replayed[i]):
             return False
     return True
 
@@ -276,8 +333,7 @@ def replay(path: str | Path, overrides: Iterable[str] = (), comparator: Comparat
     dt_s = 0.0
     diff = comparator.diff
     fast = fast_path_applies(comparator, whatif)
-    expand, nan4 = logschemas.expand_step_compact, (math.nan,) * 4
-    is_, Measurement = operator.is_, _measurement_type()
+    expand, Measurement = logschemas.expand_step_compact, _measurement_type()
     t_start = time.perf_counter()
     t_progress = t_start + PROGRESS_PERIOD_S
     n = 0
@@ -286,48 +342,22 @@ def replay(path: str | Path, overrides: Iterable[str] = (), comparator: Comparat
             r = None                 # the core's result when the fast path stepped it and then found a difference
             if m[0] == COMPACT_TOPIC:
                 d = m[2]
-                # the fast path (see _compact_matches): the compact record against the core's result as they
+                # the fast path (see compact_matches): the compact record against the core's result as they
                 # are, without the two full records; anything it cannot vouch for goes the full way below
                 if fast and core is not None and pending is None:
-                    try:
-                        x, o, k, c, rs, fd, fc, f, mode, t = (d["in"], d["out"], d["k"], d["c"], d["rs"], d["fd"],
-                                                              d["fc"], d["f"], d["m"], d.get("t"))
-                    except (KeyError, TypeError, AttributeError):
-                        x = None
-                    if type(x) is list and len(x) == 7 and type(o) is list and len(o) == 11 and type(k) is int \
-                            and k == n and type(c) is int and (t is None or (type(t) is list and len(t) >= 3)):
-                        try:
-                            try:
-                                meas = Measurement._make(map(float, x[:6]))
-                            except TypeError:                                   # null (NaN) in the sample
-                                meas = Measurement._make([math.nan if v is None else float(v) for v in x[:6]])
-                        except (TypeError, ValueError):
-                            meas = None          # the full way says what is wrong with the sample
-                        if meas is not None:
-                            sdt = x[6]
-                            r = core.step(sdt if type(sdt) is float else
-                                          float(sdt) if isinstance(sdt, (int, float)) else dt_s, meas, bool(rs))
-                            w = r.W
-                            ro = [r.s1, r.current_a, *r.theta, *(w or nan4), r.excitation, r.excitation_control]
-                            rfd, rfc, rf = r.frozen_damper, r.frozen_control, r.faults
-                            x5 = x[5]
-                            if ((o == ro and 1.0 not in o and (0.0 not in o or _zeros_same(o, ro)))
-                                    or _compact_matches(o, ro)) \
-                                    and len(ro) == 11 and len(w) in (0, 4) \
-                                    and (type(x5) is float or x5 is None) \
-                                    and type(fd) is list and len(fd) == len(rfd) and all(map(is_, fd, rfd)) \
-                                    and type(fc) is list and len(fc) == len(rfc) and all(map(is_, fc, rfc)) \
-                                    and type(f) is int and type(rf) is int and f == rf \
-                                    and type(mode) is str and mode == law:
-                                if context:
-                                    history.append((n, d, r))          # the records are built if a report needs them
-                                n += 1
-                                if progress is not None and not n & 1023:
-                                    now = time.perf_counter()
-                                    if now >= t_progress:
-                                        progress(n, expected, now - t_start)
-                                        t_progress = now + PROGRESS_PERIOD_S
-                                continue
+                    inp = compact_inputs(d, n, dt_s, Measurement)
+                    if inp is not None:
+                        r = core.step(*inp)
+                        if compact_matches(d, r, law):
+                            if context:
+                                history.append((n, d, r))     # the records are built if a report needs them
+                            n += 1
+                            if progress is not None and not n & 1023:
+                                now = time.perf_counter()
+                                if now >= t_progress:
+                                    progress(n, expected, now - t_start)
+                                    t_progress = now + PROGRESS_PERIOD_S
+                            continue
                 try:         # as the reader expands a compact record (and counts one that does not expand)
                     items = [(t2, m[1], d2) for t2, _, d2 in expand(d)]
                 except (ValueError, KeyError, IndexError, TypeError):

@@ -81,7 +81,7 @@ class Comparator:
         """True only when every compared field is identical; False sends the pair to the full diff.
 
         The common types are checked inline (a call per field would double the cost of a replay);
-        anything unusual (null, zero, nested dicts, type changes) returns False and gets the full diff.
+        anything unusual (nested dicts, type changes) returns False and gets the full diff.
         """
         ignored = self.ignored
         copysign, isfinite = math.copysign, math.isfinite
@@ -101,6 +101,9 @@ class Comparator:
                 for x, y in zip(a, b):
                     if type(x) is float:
                         if type(y) is not float or x != y or (x == 0.0 and copysign(1.0, x) != copysign(1.0, y)):
+                            return False
+                    elif type(x) is bool:                # frozen_damper, frozen_control
+                        if y is not x:
                             return False
                     elif x is not None or type(y) is not float or isfinite(y):
                         return False
