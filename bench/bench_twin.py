@@ -10,9 +10,10 @@
 3. mrd-sim's real-time factor: `tools.sim.run`, the loop whose speed `mrd-sim --json` reports as
    realtime_factor (plant, core, per-period records), best of 3, adaptive controller; target >= 300x;
 4. mrd-replay of a 60 s lockstep log (iso-c, plant emulator + controller daemon over python-can's virtual
-   bus, as tests/golden/regenerate.py makes them): wall time of `tools.replay.replay`, MCAP reading and
-   JSON parsing included, best of 2; target >= 50x; with the cost per step split into reading, core and
-   record + compare;
+   bus, as tests/golden/regenerate.py makes them, with the daemon's default log.record=compact): wall time
+   of `tools.core_replay.replay`, MCAP reading and JSON parsing included, best of 2; target >= 50x; with
+   the cost per step split into reading, core, and the compact records' inputs + compare; and the same
+   log rewritten with full records (log.record=full), compiled;
 5. the realtime controller daemon's compute p99 (the core's step as the daemon times it, its
    controller-summary.json) in a `mrd-rig` realtime run (iso-c, udp_multicast in a private namespace,
    or vcan0), per backend, with logging on and off (the log writer thread shares the GIL); target <= 20 us.
@@ -128,15 +129,33 @@ def bench_sim(repeat: int) -> None:
     target("mrd-sim real-time factor (worst scenario)", worst, 300.0, "x", higher_is_better=True)
 
 
+def _full_copy(src: Path, dst: Path) -> Path:
+    """`src` with every compact record written as the /controller/sample + /controller/step pair it stands
+    for (what log.record=full writes), the other messages, attachments and run metadata as they are."""
+    from mrd.log.reader import read_log
+    from mrd.log.writer import McapLog
+
+    r = read_log(src)           # expands the compact records
+    log = McapLog(dst.parent, dst.stem, on_full="block", attachments=[(a.name, a.data, a.media_type)
+                                                                       for a in r.attachments],
+                  metadata=r.metadata.get("mrd.run", {}))
+    for m in r.messages:
+        if not (m.topic == "/events" and m.data.get("kind") == "log_close"):
+            log.write(m.topic, m.data, m.log_time_ns)
+    log.close()
+    return log.path
+
+
 def bench_replay(seconds: float, repeat: int) -> None:
     from regenerate import lockstep_run
 
-    from mrd.log.reader import LogReadReport, iter_messages
+    from mcap.records import Channel
+
+    from cores.plant import Measurement
+    from mrd.log.reader import LogReadReport, iter_messages, read_attachments
     from mrd.log.records import records
     from service.config import SCHEMA, core_config
-    from service.daemon import step_record
     from tools import core_replay as rp
-    from tools.step_compare import Comparator
 
     import logging
 
@@ -148,49 +167,73 @@ def bench_replay(seconds: float, repeat: int) -> None:
         finally:
             logging.disable(logging.NOTSET)
         n = len(cmds)
-        print(f"4. mrd-replay of a {seconds:g} s lockstep log (iso-c, {n} steps, {ctrl.stat().st_size / 1e6:.1f} MB; "
-              f"made in {time.perf_counter() - t0:.0f} s), best of {repeat}")
-        rtf = {}
-        for be in BACKENDS:
+        cfg_json = json.loads(next(a.data for a in read_attachments(ctrl) if a.name == "config.json"))
+        kind = cfg_json.get("log", {}).get("record", "?")
+        print(f"4. mrd-replay of a {seconds:g} s lockstep log (iso-c, {n} steps, log.record={kind} as the daemon's "
+              f"default, {ctrl.stat().st_size / 1e6:.1f} MB; made in {time.perf_counter() - t0:.0f} s), best of "
+              f"{repeat}")
+
+        def best_replay(path: Path, be: str) -> float:
             best = None
             for _ in range(repeat):
                 t = time.perf_counter()
-                r = rp.replay(ctrl, backend=be)
+                r = rp.replay(path, backend=be)
                 w = time.perf_counter() - t
                 assert r.matched and r.steps == n, f"the fresh log does not replay on {be}: run the tests"
                 best = w if best is None else min(best, w)
+            return best
+
+        rtf = {}
+        for be in BACKENDS:
+            best = best_replay(ctrl, be)
             rtf[be] = n * 1e-3 / best
             print(f"   {be:<9} {best:6.2f} s wall = {rtf[be]:6.1f}x real time ({n / best:,.0f} steps/s), all {n} steps "
                   "match bit for bit")
         print(f"   speed-up {rtf['compiled'] / rtf['python']:.2f}x")
-        # where a replay's time goes (per step; collector off, as the lists below would otherwise trigger it)
+        # where a replay's time goes, per step, as tools.core_replay spends it on this log (collector off, as
+        # the lists below would otherwise trigger it): the reader (MCAP records of the topics replay asks
+        # for, the others skipped unparsed; JSON), the core, the compact records' fast compare
+        topics = (rp.SAMPLE_TOPIC, rp.STEP_TOPIC, rp.COMPACT_TOPIC)
+        skip = {c.id for c in records(ctrl, LogReadReport()) if isinstance(c, Channel) and c.topic not in topics}
         gc.disable()
         t = time.perf_counter()
-        msgs = list(iter_messages(ctrl, (rp.SAMPLE_TOPIC, rp.STEP_TOPIC)))
+        msgs = list(iter_messages(ctrl, topics))
         t_read = time.perf_counter() - t
         t = time.perf_counter()
-        sum(1 for _ in records(ctrl, LogReadReport()))
+        sum(1 for _ in records(ctrl, LogReadReport(), skip))
         t_rec = time.perf_counter() - t
-        samples = [rp.sample_from_dict(m.data) for m in msgs if m.topic == rp.SAMPLE_TOPIC]
-        logged = [m.data for m in msgs if m.topic == rp.STEP_TOPIC]
+        recs = [m.data for m in msgs if m.topic == rp.COMPACT_TOPIC]
+        assert len(recs) == n, "the log has no compact records: the per-step split below is for them"
+        inputs = [rp.compact_inputs(d, i, 1e-3, Measurement) for i, d in enumerate(recs)]
         cfg = core_config(SCHEMA.defaults())
         us = lambda x: x / n * 1e6  # noqa: E731
-        parts = []
+        t_core = {}
         for be in BACKENDS:
             core = twin.make_core(cfg, be)
             t = time.perf_counter()
-            results = [core.step(1e-3, s) for s in samples]
-            parts.append(f"core {be} {us(time.perf_counter() - t):.1f} us")
-        comp = Comparator()
+            results = [core.step(*a) for a in inputs]
+            t_core[be] = time.perf_counter() - t
         t = time.perf_counter()
-        for i, (s, res_, lg) in enumerate(zip(samples, results, logged)):
-            comp.diff(lg, step_record(i, s, res_, "adaptive"))
+        for i, d in enumerate(recs):
+            rp.compact_inputs(d, i, 1e-3, Measurement)
+        t_in = time.perf_counter() - t
+        t = time.perf_counter()
+        ok = sum(1 for d, r_ in zip(recs, results) if rp.compact_matches(d, r_, "adaptive"))
         t_cmp = time.perf_counter() - t
         gc.enable()
-        print(f"   per step: read {us(t_read):.1f} us (MCAP records {us(t_rec):.1f} us, the rest JSON of 2 messages), "
-              f"{', '.join(parts)}, record + compare {us(t_cmp):.1f} us")
-        print(f"   without the core, reading + record + compare bound replay at "
-              f"{n * 1e-3 / (t_read + t_cmp):.0f}x real time")
+        assert ok == n, f"{n - ok} steps left the fast path"
+        rest = n * 1e-3 / rtf["compiled"] - t_read - t_core["compiled"] - t_in - t_cmp
+        print(f"   per step: read {us(t_read):.1f} us (MCAP records {us(t_rec):.1f} us, the rest JSON of 1 message), "
+              + ", ".join(f"core {be} {us(t_core[be]):.1f} us" for be in BACKENDS)
+              + f", inputs {us(t_in):.1f} us + compare {us(t_cmp):.1f} us (the compact records' fast path), the rest "
+              f"of the loop {us(rest):.1f} us (compiled)")
+        print(f"   without the core, reading + inputs + compare bound replay at "
+              f"{n * 1e-3 / (t_read + t_in + t_cmp):.0f}x real time")
+        full = _full_copy(ctrl, Path(tmp) / "full.mcap")
+        best = best_replay(full, "compiled")
+        print(f"   the same log with full records (log.record=full: /controller/sample + /controller/step, "
+              f"{full.stat().st_size / 1e6:.1f} MB), compiled: {n * 1e-3 / best:.1f}x real time (the Comparator "
+              "on every step)")
     target("replay real-time factor, 60 s log", rtf["compiled"], 50.0, "x", higher_is_better=True)
 
 

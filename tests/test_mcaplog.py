@@ -422,3 +422,65 @@ def test_log_time_order_within_window(tmp_path):
     assert ts == sorted(ts)
     ts_file = [ts for t, ts, _ in iter_log(tmp_path / "order.mcap", ["/controller/sample"])]
     assert ts_file == [5, 3, 4, 1, 2, 10, 8, 9]
+
+
+def _report_fields(rep):
+    return (rep.messages_in_file, rep.topics, rep.complete, rep.truncated, rep.error, rep.bad_json, rep.damaged,
+            rep.damaged_chunks, rep.skipped_messages, rep.skipped_bytes, rep.damage)
+
+
+@pytest.mark.parametrize("variant", ["complete", "cut", "damaged_chunk", "no_summary"])
+def test_a_topic_filtered_read_skips_other_messages_unbuilt_and_reports_the_same(tmp_path, variant, monkeypatch):
+    """Replay reads 1 of a controller log's ~4 message records a step: the others (/can/rx, /can/tx) are
+    skipped inside the record parser (mrd.log.records, skip=) without being built. The read yields the same
+    messages and the same report (messages and topics in the file, damage) as without the skipping: on a
+    complete file, a cut one, one with a damaged chunk, and one with no summary (its channels first met
+    inside the chunks)."""
+    from mrd.log import reader, records
+
+    path = tmp_path / "mixed.mcap"
+    with McapLog(tmp_path, "mixed", chunk_size=4096) as log:
+        for i in range(3000):
+            t = i * 1_000_000
+            log.write("/can/rx", EXAMPLES["/can/rx"], t)
+            log.write("/can/rx", dict(EXAMPLES["/can/rx"], arbitration_id=0x102), t)
+            log.write("/controller/step_compact", EXAMPLES["/controller/step_compact"] | {"k": i}, t)
+            log.write("/can/tx", EXAMPLES["/can/tx"], t)
+            if i % 100 == 0:
+                log.write("/events", EXAMPLES["/events"], t)
+    data = bytearray(path.read_bytes())
+    if variant == "cut":
+        data = data[: int(len(data) * 0.55)]
+    elif variant == "damaged_chunk":
+        data[len(data) // 2] ^= 0xFF
+    elif variant == "no_summary":         # as a killed writer leaves it: no summary, no footer
+        data = data[: data.rfind(b"\x0f")]             # up to the data end record
+    src = tmp_path / f"{variant}.mcap"
+    src.write_bytes(bytes(data))
+    built = []
+
+    def counting(path, report, skip=()):
+        for rec in records.records(path, report, skip):
+            built.append(type(rec) is records.MessageRecord)
+            yield rec
+
+    def read(topics, expand, skipping):
+        monkeypatch.setattr(reader, "records", counting if skipping else lambda p, r, skip=(): counting(p, r))
+        rep = LogReadReport()
+        built.clear()
+        msgs = list(iter_messages(src, topics, report=rep, expand=expand))
+        return msgs, rep, sum(built)
+
+    for topics in (["/controller/step_compact"], ["/controller/sample", "/controller/step"], ["/events"],
+                   ["/can/tx", "/controller/step"], None):
+        for expand in (True, False):
+            got, rep, n_built = read(topics, expand, True)
+            want, rep0, n_all = read(topics, expand, False)
+            assert got == want and (len(got) > 0 or topics == ["/controller/sample", "/controller/step"])
+            assert _report_fields(rep) == _report_fields(rep0) and rep.messages == rep0.messages == len(got)
+            if topics is not None:
+                assert n_built < n_all       # the other channels' messages were not built
+    if variant == "damaged_chunk":
+        assert rep.damaged
+    if variant == "cut":
+        assert rep.truncated
