@@ -10,7 +10,8 @@
 3. mrd-sim's real-time factor: `tools.sim.run`, the loop whose speed `mrd-sim --json` reports as
    realtime_factor (plant, core, per-period records), best of 3, adaptive controller; target >= 300x;
 4. mrd-replay of a 60 s lockstep log (iso-c, plant emulator + controller daemon over python-can's virtual
-   bus, as tests/golden/regenerate.py makes them, with the daemon's default log.record=compact): wall time
+   bus, as tests/golden/regenerate.py makes them; the log written as the daemon writes it by default:
+   log.backend=shm-foxglove, log.record=compact): wall time
    of `tools.core_replay.replay`, MCAP reading and JSON parsing included, best of 2; target >= 50x; with
    the cost per step split into reading, core, and the compact records' inputs + compare; and the same
    log rewritten with full records (log.record=full), compiled;
@@ -146,6 +147,22 @@ def _full_copy(src: Path, dst: Path) -> Path:
     return log.path
 
 
+def _daemon_log(folder, config: dict, attach_files, metadata):
+    """The controller log as the daemon writes it by default (daemon_shell.runs.open_run_log): its
+    log.backend (shm-foxglove: a shared-memory ring drained by a logger process with foxglove-sdk's
+    writer; the thread writer where the ring is not supported), its log.record (compact)."""
+    from mrd.log.shmlog import SHM_BACKENDS, ShmLog
+    from mrd.log.shmring import supported
+    from mrd.log.writer import McapLog
+
+    log = config["log"]
+    if log["backend"] in SHM_BACKENDS and supported():
+        return ShmLog(folder, "controller", config=config, attach_files=attach_files, metadata=metadata,
+                      backend=log["backend"], ring_kib=log["shm_ring_kib"], nice=log["shm_nice"])
+    return McapLog(folder, "controller", config=config, attach_files=attach_files, metadata=metadata,
+                   on_full="block", backend=SHM_BACKENDS.get(log["backend"], log["backend"]))
+
+
 def bench_replay(seconds: float, repeat: int) -> None:
     from regenerate import lockstep_run
 
@@ -163,15 +180,14 @@ def bench_replay(seconds: float, repeat: int) -> None:
         t0 = time.perf_counter()
         logging.disable(logging.WARNING)     # the in-process daemons' overrun warnings on a loaded machine
         try:
-            ctrl, _, cmds = lockstep_run(tmp, seconds, "iso-c", plant_log=False)
+            ctrl, _, cmds = lockstep_run(tmp, seconds, "iso-c", plant_log=False, controller_sink=_daemon_log)
         finally:
             logging.disable(logging.NOTSET)
         n = len(cmds)
-        cfg_json = json.loads(next(a.data for a in read_attachments(ctrl) if a.name == "config.json"))
-        kind = cfg_json.get("log", {}).get("record", "?")
-        print(f"4. mrd-replay of a {seconds:g} s lockstep log (iso-c, {n} steps, log.record={kind} as the daemon's "
-              f"default, {ctrl.stat().st_size / 1e6:.1f} MB; made in {time.perf_counter() - t0:.0f} s), best of "
-              f"{repeat}")
+        logcfg = json.loads(next(a.data for a in read_attachments(ctrl) if a.name == "config.json"))["log"]
+        print(f"4. mrd-replay of a {seconds:g} s lockstep log (iso-c, {n} steps, {ctrl.stat().st_size / 1e6:.1f} MB "
+              f"written as the daemon writes by default: log.backend={logcfg['backend']}"
+              f", log.record={logcfg['record']}; made in {time.perf_counter() - t0:.0f} s), best of {repeat}")
 
         def best_replay(path: Path, be: str) -> float:
             best = None
@@ -179,7 +195,8 @@ def bench_replay(seconds: float, repeat: int) -> None:
                 t = time.perf_counter()
                 r = rp.replay(path, backend=be)
                 w = time.perf_counter() - t
-                assert r.matched and r.steps == n, f"the fresh log does not replay on {be}: run the tests"
+                assert r.matched and r.steps == n, (f"the fresh log does not replay on {be} ({r.steps} of {n} steps; "
+                                                    f"{r.gap or 'a mismatch'}): run the tests")
                 best = w if best is None else min(best, w)
             return best
 
