@@ -120,8 +120,9 @@ def _decoded(path: str | os.PathLike | IO[bytes], wanted: set[str] | None, rep: 
     new = tuple.__new__            # LogMessage(...) without its Python-level __new__ (~0.7 us a message)
     expanders = logschemas.EXPANDERS if expand else {}
     topics = rep.topics
+    message_record = MessageRecord
     for rec in records(path, rep, skip):
-        if type(rec) is MessageRecord:
+        if type(rec) is message_record:
             ch = channels.get(rec[0])
             if ch is None:
                 continue  # a channel record lost with a damaged chunk

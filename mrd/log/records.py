@@ -199,26 +199,35 @@ def _records_of(data: bytes, skip: Container[int] = (), skipped: list[int] | Non
     cut message header, with or without `skip`)."""
     head, head_ch, msg_head = _REC_HEAD.unpack_from, _REC_HEAD_CH.unpack_from, _MSG_HEAD.unpack_from
     new, msg = tuple.__new__, MessageRecord
+    op_message, op_channel, op_schema = _OP_MESSAGE, _OP_CHANNEL, _OP_SCHEMA
     out: list[Any] = []
     append = out.append
+    skipped_append = skipped.append if skipped is not None else None
     pos, n = 0, len(data)
-    while pos < n:
-        if pos + 11 <= n:
-            op, ln, ch = head_ch(data, pos)
-        else:
-            op, ln = head(data, pos)
-            ch = None
-        if op == _OP_MESSAGE:
+    last = n - 11                    # up to here a record header and a channel id fit in the data
+    while pos <= last:               # the hot loop: ~4 records a controller step
+        op, ln, ch = head_ch(data, pos)
+        if op == op_message:
             if ch in skip:
                 if pos + 31 > n:
                     raise struct.error("message record header cut")
-                skipped.append(ch)
+                skipped_append(ch)
             else:
                 ch, seq, lt, pt = msg_head(data, pos + 9)
                 append(new(msg, (ch, seq, lt, pt, data[pos + 31:pos + 9 + ln])))
-        elif op == _OP_CHANNEL:
+        elif op == op_channel:
             append(_parse(Channel, data[pos + 9:pos + 9 + ln]))
-        elif op == _OP_SCHEMA:
+        elif op == op_schema:
+            append(_parse(Schema, data[pos + 9:pos + 9 + ln]))
+        pos += 9 + ln
+    while pos < n:                   # the last bytes: a record too short for a channel id (a message raises)
+        op, ln = head(data, pos)
+        if op == op_message:
+            ch, seq, lt, pt = msg_head(data, pos + 9)
+            append(new(msg, (ch, seq, lt, pt, data[pos + 31:pos + 9 + ln])))
+        elif op == op_channel:
+            append(_parse(Channel, data[pos + 9:pos + 9 + ln]))
+        elif op == op_schema:
             append(_parse(Schema, data[pos + 9:pos + 9 + ln]))
         pos += 9 + ln
     if pos != n:
