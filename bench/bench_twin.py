@@ -150,7 +150,10 @@ def _full_copy(src: Path, dst: Path) -> Path:
 def _daemon_log(folder, config: dict, attach_files, metadata):
     """The controller log as the daemon writes it by default (daemon_shell.runs.open_run_log): its
     log.backend (shm-foxglove: a shared-memory ring drained by a logger process with foxglove-sdk's
-    writer; the thread writer where the ring is not supported), its log.record (compact)."""
+    writer; the thread writer where the ring is not supported), its log.record (compact). The logger
+    runs at normal scheduling, not the default log.shm_sched=idle: lockstep runs faster than real time,
+    and on a busy machine an idle-class logger falls behind and the full ring drops records (a gap that
+    ends the replay); the file it writes is the same either way."""
     from mrd.log.shmlog import SHM_BACKENDS, ShmLog
     from mrd.log.shmring import supported
     from mrd.log.writer import McapLog
@@ -158,7 +161,8 @@ def _daemon_log(folder, config: dict, attach_files, metadata):
     log = config["log"]
     if log["backend"] in SHM_BACKENDS and supported():
         return ShmLog(folder, "controller", config=config, attach_files=attach_files, metadata=metadata,
-                      backend=log["backend"], ring_kib=log["shm_ring_kib"], nice=log["shm_nice"])
+                      backend=log["backend"], ring_kib=log["shm_ring_kib"], nice=log["shm_nice"],
+                      sched="normal")
     return McapLog(folder, "controller", config=config, attach_files=attach_files, metadata=metadata,
                    on_full="block", backend=SHM_BACKENDS.get(log["backend"], log["backend"]))
 
@@ -187,7 +191,7 @@ def bench_replay(seconds: float, repeat: int) -> None:
         logcfg = json.loads(next(a.data for a in read_attachments(ctrl) if a.name == "config.json"))["log"]
         print(f"4. mrd-replay of a {seconds:g} s lockstep log (iso-c, {n} steps, {ctrl.stat().st_size / 1e6:.1f} MB "
               f"written as the daemon writes by default: log.backend={logcfg['backend']}"
-              f", log.record={logcfg['record']}; made in {time.perf_counter() - t0:.0f} s), best of {repeat}")
+              f", log.record={logcfg['record']} (the logger at normal scheduling); made in {time.perf_counter() - t0:.0f} s), best of {repeat}")
 
         def best_replay(path: Path, be: str) -> float:
             best = None

@@ -358,7 +358,9 @@ def replay(path: str | Path, overrides: Iterable[str] = (), comparator: Comparat
                                     progress(n, expected, now - t_start)
                                     t_progress = now + PROGRESS_PERIOD_S
                             continue
-                try:         # as the reader expands a compact record (and counts one that does not expand)
+                # as the reader expands a compact record (and counts one that does not expand); one that
+                # compact_inputs took (r is set) has the shape that expands, and its sample converts
+                try:
                     items = [(t2, m[1], d2) for t2, _, d2 in expand(d)]
                 except (ValueError, KeyError, IndexError, TypeError):
                     rep.bad_json += 1
