@@ -13,7 +13,7 @@
    bus, as tests/golden/regenerate.py makes them; the log written as the daemon writes it by default:
    log.backend=shm-foxglove, log.record=compact): wall time
    of `tools.core_replay.replay`, MCAP reading and JSON parsing included, best of 2; target >= 50x; with
-   the cost per step split into reading, core, and the compact records' inputs + compare; and the same
+   the cost per step split into reading, core, and the compact records' fast path (inputs + compare); and the same
    log rewritten with full records (log.record=full), compiled;
 5. the realtime controller daemon's compute p99 (the core's step as the daemon times it, its
    controller-summary.json) in a `mrd-rig` realtime run (iso-c, udp_multicast in a private namespace,
@@ -26,6 +26,7 @@ from __future__ import annotations
 import argparse
 import gc
 import json
+import math
 import statistics
 import subprocess
 import sys
@@ -225,31 +226,32 @@ def bench_replay(seconds: float, repeat: int) -> None:
         t_rec = time.perf_counter() - t
         recs = [m.data for m in msgs if m.topic == rp.COMPACT_TOPIC]
         assert len(recs) == n, "the log has no compact records: the per-step split below is for them"
-        inputs = [rp.compact_inputs(d, i, 1e-3, Measurement) for i, d in enumerate(recs)]
+        # the core alone, on the samples as the fast path gives them (numbers, null -> NaN; the logged dt)
+        inputs = [(d["in"][6], Measurement(*(math.nan if v is None else float(v) for v in d["in"][:6])),
+                   bool(d["rs"])) for d in recs]
         cfg = core_config(SCHEMA.defaults())
         us = lambda x: x / n * 1e6  # noqa: E731
         t_core = {}
         for be in BACKENDS:
             core = twin.make_core(cfg, be)
             t = time.perf_counter()
-            results = [core.step(*a) for a in inputs]
+            for a in inputs:
+                core.step(*a)
             t_core[be] = time.perf_counter() - t
+        # the fast path's step (tools.core_replay.compact_step: inputs, the compiled core, the compare)
+        core = twin.make_core(cfg, "compiled")
         t = time.perf_counter()
-        for i, d in enumerate(recs):
-            rp.compact_inputs(d, i, 1e-3, Measurement)
-        t_in = time.perf_counter() - t
-        t = time.perf_counter()
-        ok = sum(1 for d, r_ in zip(recs, results) if rp.compact_matches(d, r_, "adaptive"))
-        t_cmp = time.perf_counter() - t
+        ok = sum(1 for i, d in enumerate(recs) if rp.compact_step(core, d, i, 1e-3, "adaptive", Measurement)[1])
+        t_fast = time.perf_counter() - t - t_core["compiled"]
         gc.enable()
         assert ok == n, f"{n - ok} steps left the fast path"
-        rest = n * 1e-3 / rtf["compiled"] - t_read - t_core["compiled"] - t_in - t_cmp
+        rest = n * 1e-3 / rtf["compiled"] - t_read - t_core["compiled"] - t_fast
         print(f"   per step: read {us(t_read):.1f} us (MCAP records {us(t_rec):.1f} us, the rest JSON of 1 message), "
               + ", ".join(f"core {be} {us(t_core[be]):.1f} us" for be in BACKENDS)
-              + f", inputs {us(t_in):.1f} us + compare {us(t_cmp):.1f} us (the compact records' fast path), the rest "
-              f"of the loop {us(rest):.1f} us (compiled)")
+              + f", the compact records' fast path (inputs + compare) {us(t_fast):.1f} us, the rest of the loop "
+              f"{us(rest):.1f} us (compiled)")
         print(f"   without the core, reading + inputs + compare bound replay at "
-              f"{n * 1e-3 / (t_read + t_in + t_cmp):.0f}x real time")
+              f"{n * 1e-3 / (t_read + t_fast):.0f}x real time")
         full = _full_copy(ctrl, Path(tmp) / "full.mcap")
         best = best_replay(full, "compiled")
         print(f"   the same log with full records (log.record=full: /controller/sample + /controller/step, "

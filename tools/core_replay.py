@@ -56,14 +56,21 @@ def _measurement_type():
     return Measurement
 
 
-def compact_inputs(d: Any, n: int, dt_s: float, measurement: type) -> tuple | None:
-    """(dt, measurement, restart): what the core steps on for compact record `d` at step `n`, as the full
-    way (sample_from_dict, the logged dt or the period `dt_s`) gives it; None when the fast path cannot
-    take the record: not the shape expand_step_compact reads, not step `n` (a gap), a sample field that
-    is neither a number nor null (the full way then says what is wrong)."""
+def compact_step(core, d: Any, n: int, dt_s: float, law: str, measurement: type) -> tuple | None:
+    """One step of the fast path: `core` stepped on compact record `d` (step `n`) and its result compared
+    with the record. (r, True): no difference, the step is done; (r, False): the core stepped but the
+    record is not one the fast path vouches for (a difference, or a field of an unusual type), so the
+    full way compares it, with r; None: the core did not step (not the shape expand_step_compact reads,
+    not step `n`: a gap, a sample field neither a number nor null), the full way does it all.
+
+    The core's inputs are what the full way gives it (sample_from_dict, the logged dt else the period
+    `dt_s`, the restart flag). "True" only where Comparator.diff of the expanded record and
+    `step_record(n, sample, r, law)` finds nothing (exact, timing ignored): the outputs bit for bit (the
+    sign of zero counts, a logged null matches a non-finite result), the frozen flags the same bools,
+    the same fault bits and mode; the sample, step and counter fields match by construction."""
     try:
-        x, o, k, c, t = d["in"], d["out"], d["k"], d["c"], d.get("t")
-        _ = d["rs"], d["fd"], d["fc"], d["f"], d["m"]             # expand_step_compact reads them too
+        x, o, k, c, t, rs, fd, fc, f, mode = (d["in"], d["out"], d["k"], d["c"], d.get("t"), d["rs"], d["fd"],
+                                              d["fc"], d["f"], d["m"])
     except (KeyError, TypeError, AttributeError):
         return None
     if not (type(x) is list and len(x) == 7 and type(o) is list and len(o) == 11 and type(k) is int and k == n
@@ -77,20 +84,8 @@ def compact_inputs(d: Any, n: int, dt_s: float, measurement: type) -> tuple | No
     except (TypeError, ValueError):
         return None
     sdt = x[6]
-    return (sdt if type(sdt) is float else float(sdt) if isinstance(sdt, (int, float)) else dt_s), meas, bool(d["rs"])
-
-
-_new = tuple.__new__
-_NAN4 = (math.nan,) * 4
-
-
-def compact_matches(d: dict, r, law: str) -> bool:
-    """True only when the step record expanded from compact record `d` (one `compact_inputs` took) and
-    `step_record(n, sample, r, law)` have no difference for the exact Comparator (timing ignored): the
-    outputs bit for bit (the sign of zero counts, a logged null matches a non-finite result), the flags
-    the same bools, the same fault bits and mode. The sample, step and counter fields match by
-    construction (the replayed record is built from them). False for anything it is not sure of."""
-    o, x5, fd, fc, f, mode = d["out"], d["in"][5], d["fd"], d["fc"], d["f"], d["m"]
+    r = core.step(sdt if type(sdt) is float else float(sdt) if isinstance(sdt, (int, float)) else dt_s, meas,
+                  bool(rs))
     w = r.W
     ro = [r.s1, r.current_a, *r.theta, *(w or _NAN4), r.excitation, r.excitation_control]
     if o == ro and 1.0 not in o:              # equal as numbers (== calls 0.0 and -0.0, 1.0 and True equal)
@@ -104,12 +99,33 @@ def compact_matches(d: dict, r, law: str) -> bool:
     else:
         same = False
     if not same and not _floats_same(o, ro):
-        return False
-    rfd, rfc, rf = r.frozen_damper, r.frozen_control, r.faults
-    return (len(ro) == 11 and len(w) in (0, 4) and (type(x5) is float or x5 is None)
-            and type(fd) is list and len(fd) == len(rfd) and all(map(_is, fd, rfd))   # the bool singletons
-            and type(fc) is list and len(fc) == len(rfc) and all(map(_is, fc, rfc))
-            and type(f) is int and type(rf) is int and f == rf and type(mode) is str and mode == law)
+        return r, False
+    rfd, rfc, rf, x5 = r.frozen_damper, r.frozen_control, r.faults, x[5]
+    return r, (len(ro) == 11 and len(w) in (0, 4) and (type(x5) is float or x5 is None)
+               and type(fd) is list and len(fd) == len(rfd) and all(map(_is, fd, rfd))   # the bool singletons
+               and type(fc) is list and len(fc) == len(rfc) and all(map(_is, fc, rfc))
+               and type(f) is int and type(rf) is int and f == rf and type(mode) is str and mode == law)
+
+
+_new = tuple.__new__
+_NAN4 = (math.nan,) * 4
+
+
+class _Given:
+    """A core whose step returns a given result (compact_matches)."""
+
+    def __init__(self, r):
+        self.r = r
+
+    def step(self, dt_s, m, restart=False):
+        return self.r
+
+
+def compact_matches(d: Any, r, law: str) -> bool:
+    """compact_step's verdict on compact record `d` for the core result `r`: True only where the full way
+    finds no difference (tests/test_replay.py holds it against Comparator.diff)."""
+    out = compact_step(_Given(r), d, d.get("k") if isinstance(d, dict) else -1, 1e-3, law, _measurement_type())
+    return out is not None and out[1]
 
 
 _copysign, _is = math.copysign, operator.is_
@@ -342,13 +358,13 @@ def replay(path: str | Path, overrides: Iterable[str] = (), comparator: Comparat
             r = None                 # the core's result when the fast path stepped it and then found a difference
             if m[0] == COMPACT_TOPIC:
                 d = m[2]
-                # the fast path (see compact_matches): the compact record against the core's result as they
+                # the fast path (see compact_step): the compact record against the core's result as they
                 # are, without the two full records; anything it cannot vouch for goes the full way below
                 if fast and core is not None and pending is None:
-                    inp = compact_inputs(d, n, dt_s, Measurement)
-                    if inp is not None:
-                        r = core.step(*inp)
-                        if compact_matches(d, r, law):
+                    out = compact_step(core, d, n, dt_s, law, Measurement)
+                    if out is not None:
+                        r, same = out
+                        if same:
                             if context:
                                 history.append((n, d, r))     # the records are built if a report needs them
                             n += 1
@@ -359,7 +375,7 @@ def replay(path: str | Path, overrides: Iterable[str] = (), comparator: Comparat
                                     t_progress = now + PROGRESS_PERIOD_S
                             continue
                 # as the reader expands a compact record (and counts one that does not expand); one that
-                # compact_inputs took (r is set) has the shape that expands, and its sample converts
+                # compact_step took (r is set) has the shape that expands, and its sample converts
                 try:
                     items = [(t2, m[1], d2) for t2, _, d2 in expand(d)]
                 except (ValueError, KeyError, IndexError, TypeError):
