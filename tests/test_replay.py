@@ -392,7 +392,7 @@ def _same_result(fast, full) -> None:
     wall = {"elapsed_s", "steps_per_s", "realtime_factor"}
     a = {k: v for k, v in fast.as_dict().items() if k not in wall}
     b = {k: v for k, v in full.as_dict().items() if k not in wall}
-    assert a == b
+    assert repr(a) == repr(b)                            # (repr: a replayed NaN is not == itself)
     if full.first is not None:
         assert repr(fast.first) == repr(full.first)     # the sample, the diffs, the steps before (NaN != NaN)
         assert fast.first.format(Comparator()) == full.first.format(Comparator())
@@ -641,3 +641,52 @@ def test_compact_matches_on_nan_bits_and_zero_signs():
     assert compact_matches(rec(out[:9] + [None, 0.125]), res(excitation=-math.inf), "adaptive")
     assert not compact_matches(rec(out[:2] + [True] + out[3:]), res(theta=(1.0, 2.0, 3.0)), "adaptive")
     assert not compact_matches(rec(out[:1] + [False] + out[2:]), res(), "adaptive")
+
+
+_ODD_EDITS = {
+    "in_null_0": lambda d: d["in"].__setitem__(0, None),          # a logged NaN input (a sensor dropout)
+    "in_null_5": lambda d: d["in"].__setitem__(5, None),          # the coil current (the core uses its last command)
+    "in_null_dt": lambda d: d["in"].__setitem__(6, None),         # no dt: the period
+    "in_int": lambda d: d["in"].__setitem__(3, 0),                # an int where a float was
+    "in_bool_current": lambda d: d["in"].__setitem__(5, True),
+    "in_short": lambda d: d["in"].pop(),
+    "out_int": lambda d: d["out"].__setitem__(1, int(d["out"][1])) if d["out"][1] == int(d["out"][1]) else None,
+    "out_bool": lambda d: d["out"].__setitem__(9, True),
+    "out_long": lambda d: d["out"].append(0.0),
+    "rs_int": lambda d: d.__setitem__("rs", 1),
+    "fd_int": lambda d: d["fd"].__setitem__(0, int(d["fd"][0])),
+    "fc_short": lambda d: d["fc"].pop(),
+    "f_bool": lambda d: d.__setitem__("f", bool(d["f"])),
+    "k_float": lambda d: d.__setitem__("k", float(d["k"])),
+    "c_str": lambda d: d.__setitem__("c", str(d["c"])),
+    "no_t": lambda d: d.pop("t"),
+    "t_short": lambda d: d["t"].pop(),
+    "missing_m": lambda d: d.pop("m"),
+    "extra_key": lambda d: d.__setitem__("x", 1),
+}
+
+
+@pytest.mark.parametrize("edit", sorted(_ODD_EDITS))
+def test_odd_compact_records_replay_as_the_full_way_replays_them(fresh_run, tmp_path, edit):
+    """Records the daemon does not write (nulls in the sample, ints and bools for floats, short or long
+    arrays, missing fields) are left to the full way, or taken by the fast path only where the full way
+    finds what it finds: the same result, the same report, the same error, either way."""
+    ctrl = fresh_run[0]
+    k = 150
+
+    def alter(d):
+        if d["k"] == k:
+            _ODD_EDITS[edit](d)
+        return d
+
+    bad = rewrite_compact(ctrl, tmp_path / "odd.mcap", alter)
+    outcome = []
+    for comparator in (Comparator(), FullWayComparator()):
+        try:
+            outcome.append(rp.replay(bad, comparator=comparator))
+        except (cli.UserError, TypeError, ValueError) as e:     # e.g. a sample field that is not a number
+            outcome.append(f"{type(e).__name__}: {e}")
+    if isinstance(outcome[1], str):
+        assert outcome[0] == outcome[1]
+    else:
+        _same_result(*outcome)
