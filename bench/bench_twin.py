@@ -1,6 +1,7 @@
 """The compiled twin against the pure-Python reference (issue 17), in the same run. Prints figures, asserts nothing.
 
     .venv/bin/python bench/bench_twin.py [--steps 5000] [--replay-seconds 60] [--rig-seconds 20] [--no-rig]
+        [--only step,plant,sim,replay,rig]
 
 1. controller core step (`core.step(dt, sample)`) on recorded iso-c samples, per call, median / p99 in us,
    for every controller the twin covers; target: median <= 3 us;
@@ -9,9 +10,11 @@
 3. mrd-sim's real-time factor: `tools.sim.run`, the loop whose speed `mrd-sim --json` reports as
    realtime_factor (plant, core, per-period records), best of 3, adaptive controller; target >= 300x;
 4. mrd-replay of a 60 s lockstep log (iso-c, plant emulator + controller daemon over python-can's virtual
-   bus, as tests/golden/regenerate.py makes them): wall time of `tools.replay.replay`, MCAP reading and
-   JSON parsing included, best of 2; target >= 50x; with the cost per step split into reading, core and
-   record + compare;
+   bus, as tests/golden/regenerate.py makes them; the log written as the daemon writes it by default:
+   log.backend=shm-foxglove, log.record=compact): wall time
+   of `tools.core_replay.replay`, MCAP reading and JSON parsing included, best of 2; target >= 50x; with
+   the cost per step split into reading, core, and the compact records' fast path (inputs + compare); and the same
+   log rewritten with full records (log.record=full), compiled;
 5. the realtime controller daemon's compute p99 (the core's step as the daemon times it, its
    controller-summary.json) in a `mrd-rig` realtime run (iso-c, udp_multicast in a private namespace,
    or vcan0), per backend, with logging on and off (the log writer thread shares the GIL); target <= 20 us.
@@ -23,6 +26,7 @@ from __future__ import annotations
 import argparse
 import gc
 import json
+import math
 import statistics
 import subprocess
 import sys
@@ -41,6 +45,7 @@ from cores.controller import CoreConfig  # noqa: E402
 from cores.scenarios import load_scenario  # noqa: E402
 
 BACKENDS = ("python", "compiled")
+SECTIONS = ("step", "plant", "sim", "replay", "rig")
 
 
 def pct(xs, q):
@@ -126,15 +131,53 @@ def bench_sim(repeat: int) -> None:
     target("mrd-sim real-time factor (worst scenario)", worst, 300.0, "x", higher_is_better=True)
 
 
+def _full_copy(src: Path, dst: Path) -> Path:
+    """`src` with every compact record written as the /controller/sample + /controller/step pair it stands
+    for (what log.record=full writes), the other messages, attachments and run metadata as they are."""
+    from mrd.log.reader import read_log
+    from mrd.log.writer import McapLog
+
+    r = read_log(src)           # expands the compact records
+    log = McapLog(dst.parent, dst.stem, on_full="block", attachments=[(a.name, a.data, a.media_type)
+                                                                       for a in r.attachments],
+                  metadata=r.metadata.get("mrd.run", {}))
+    for m in r.messages:
+        if not (m.topic == "/events" and m.data.get("kind") == "log_close"):
+            log.write(m.topic, m.data, m.log_time_ns)
+    log.close()
+    return log.path
+
+
+def _daemon_log(folder, config: dict, attach_files, metadata):
+    """The controller log as the daemon writes it by default (daemon_shell.runs.open_run_log): its
+    log.backend (shm-foxglove: a shared-memory ring drained by a logger process with foxglove-sdk's
+    writer; the thread writer where the ring is not supported), its log.record (compact). The logger
+    runs at normal scheduling, not the default log.shm_sched=idle: lockstep runs faster than real time,
+    and on a busy machine an idle-class logger falls behind and the full ring drops records (a gap that
+    ends the replay); the file it writes is the same either way."""
+    from mrd.log.shmlog import SHM_BACKENDS, ShmLog
+    from mrd.log.shmring import supported
+    from mrd.log.writer import McapLog
+
+    log = config["log"]
+    if log["backend"] in SHM_BACKENDS and supported():
+        return ShmLog(folder, "controller", config=config, attach_files=attach_files, metadata=metadata,
+                      backend=log["backend"], ring_kib=log["shm_ring_kib"], nice=log["shm_nice"],
+                      sched="normal")
+    return McapLog(folder, "controller", config=config, attach_files=attach_files, metadata=metadata,
+                   on_full="block", backend=SHM_BACKENDS.get(log["backend"], log["backend"]))
+
+
 def bench_replay(seconds: float, repeat: int) -> None:
     from regenerate import lockstep_run
 
-    from mrd import mcaplog
-    from mrd.mcaplog import LogReadReport, iter_messages
+    from mcap.records import Channel
+
+    from cores.plant import Measurement
+    from mrd.log.reader import LogReadReport, iter_messages, read_attachments
+    from mrd.log.records import records
     from service.config import SCHEMA, core_config
-    from service.daemon import step_record
     from tools import core_replay as rp
-    from tools.step_compare import Comparator
 
     import logging
 
@@ -142,53 +185,78 @@ def bench_replay(seconds: float, repeat: int) -> None:
         t0 = time.perf_counter()
         logging.disable(logging.WARNING)     # the in-process daemons' overrun warnings on a loaded machine
         try:
-            ctrl, _, cmds = lockstep_run(tmp, seconds, "iso-c", plant_log=False)
+            ctrl, _, cmds = lockstep_run(tmp, seconds, "iso-c", plant_log=False, controller_sink=_daemon_log)
         finally:
             logging.disable(logging.NOTSET)
         n = len(cmds)
-        print(f"4. mrd-replay of a {seconds:g} s lockstep log (iso-c, {n} steps, {ctrl.stat().st_size / 1e6:.1f} MB; "
-              f"made in {time.perf_counter() - t0:.0f} s), best of {repeat}")
-        rtf = {}
-        for be in BACKENDS:
+        logcfg = json.loads(next(a.data for a in read_attachments(ctrl) if a.name == "config.json"))["log"]
+        print(f"4. mrd-replay of a {seconds:g} s lockstep log (iso-c, {n} steps, {ctrl.stat().st_size / 1e6:.1f} MB "
+              f"written as the daemon writes by default: log.backend={logcfg['backend']}"
+              f", log.record={logcfg['record']} (the logger at normal scheduling); made in {time.perf_counter() - t0:.0f} s), best of {repeat}")
+
+        def best_replay(path: Path, be: str) -> float:
             best = None
             for _ in range(repeat):
                 t = time.perf_counter()
-                r = rp.replay(ctrl, backend=be)
+                r = rp.replay(path, backend=be)
                 w = time.perf_counter() - t
-                assert r.matched and r.steps == n, f"the fresh log does not replay on {be}: run the tests"
+                assert r.matched and r.steps == n, (f"the fresh log does not replay on {be} ({r.steps} of {n} steps; "
+                                                    f"{r.gap or 'a mismatch'}): run the tests")
                 best = w if best is None else min(best, w)
+            return best
+
+        rtf = {}
+        for be in BACKENDS:
+            best = best_replay(ctrl, be)
             rtf[be] = n * 1e-3 / best
             print(f"   {be:<9} {best:6.2f} s wall = {rtf[be]:6.1f}x real time ({n / best:,.0f} steps/s), all {n} steps "
                   "match bit for bit")
         print(f"   speed-up {rtf['compiled'] / rtf['python']:.2f}x")
-        # where a replay's time goes (per step; collector off, as the lists below would otherwise trigger it)
+        # where a replay's time goes, per step, as tools.core_replay spends it on this log (collector off, as
+        # the lists below would otherwise trigger it): the reader (MCAP records of the topics replay asks
+        # for, the others skipped unparsed; JSON), the core, the compact records' fast compare
+        topics = (rp.SAMPLE_TOPIC, rp.STEP_TOPIC, rp.COMPACT_TOPIC)
+        skip = {c.id for c in records(ctrl, LogReadReport()) if isinstance(c, Channel) and c.topic not in topics}
         gc.disable()
         t = time.perf_counter()
-        msgs = list(iter_messages(ctrl, (rp.SAMPLE_TOPIC, rp.STEP_TOPIC)))
+        msgs = list(iter_messages(ctrl, topics))
         t_read = time.perf_counter() - t
         t = time.perf_counter()
-        sum(1 for _ in mcaplog._records(ctrl, LogReadReport()))
+        sum(1 for _ in records(ctrl, LogReadReport(), skip))
         t_rec = time.perf_counter() - t
-        samples = [rp.sample_from_dict(m.data) for m in msgs if m.topic == rp.SAMPLE_TOPIC]
-        logged = [m.data for m in msgs if m.topic == rp.STEP_TOPIC]
+        recs = [m.data for m in msgs if m.topic == rp.COMPACT_TOPIC]
+        assert len(recs) == n, "the log has no compact records: the per-step split below is for them"
+        # the core alone, on the samples as the fast path gives them (numbers, null -> NaN; the logged dt)
+        inputs = [(d["in"][6], Measurement(*(math.nan if v is None else float(v) for v in d["in"][:6])),
+                   bool(d["rs"])) for d in recs]
         cfg = core_config(SCHEMA.defaults())
         us = lambda x: x / n * 1e6  # noqa: E731
-        parts = []
+        t_core = {}
         for be in BACKENDS:
             core = twin.make_core(cfg, be)
             t = time.perf_counter()
-            results = [core.step(1e-3, s) for s in samples]
-            parts.append(f"core {be} {us(time.perf_counter() - t):.1f} us")
-        comp = Comparator()
+            for a in inputs:
+                core.step(*a)
+            t_core[be] = time.perf_counter() - t
+        # the fast path's step (tools.core_replay.compact_step: inputs, the compiled core, the compare)
+        core = twin.make_core(cfg, "compiled")
         t = time.perf_counter()
-        for i, (s, res_, lg) in enumerate(zip(samples, results, logged)):
-            comp.diff(lg, step_record(i, s, res_, "adaptive"))
-        t_cmp = time.perf_counter() - t
+        ok = sum(1 for i, d in enumerate(recs) if rp.compact_step(core, d, i, 1e-3, "adaptive", Measurement)[1])
+        t_fast = time.perf_counter() - t - t_core["compiled"]
         gc.enable()
-        print(f"   per step: read {us(t_read):.1f} us (MCAP records {us(t_rec):.1f} us, the rest JSON of 2 messages), "
-              f"{', '.join(parts)}, record + compare {us(t_cmp):.1f} us")
-        print(f"   without the core, reading + record + compare bound replay at "
-              f"{n * 1e-3 / (t_read + t_cmp):.0f}x real time")
+        assert ok == n, f"{n - ok} steps left the fast path"
+        rest = n * 1e-3 / rtf["compiled"] - t_read - t_core["compiled"] - t_fast
+        print(f"   per step: read {us(t_read):.1f} us (MCAP records {us(t_rec):.1f} us, the rest JSON of 1 message), "
+              + ", ".join(f"core {be} {us(t_core[be]):.1f} us" for be in BACKENDS)
+              + f", the compact records' fast path (inputs + compare) {us(t_fast):.1f} us, the rest of the loop "
+              f"{us(rest):.1f} us (compiled)")
+        print(f"   without the core, reading + inputs + compare bound replay at "
+              f"{n * 1e-3 / (t_read + t_fast):.0f}x real time")
+        full = _full_copy(ctrl, Path(tmp) / "full.mcap")
+        best = best_replay(full, "compiled")
+        print(f"   the same log with full records (log.record=full: /controller/sample + /controller/step, "
+              f"{full.stat().st_size / 1e6:.1f} MB), compiled: {n * 1e-3 / best:.1f}x real time (the Comparator "
+              "on every step)")
     target("replay real-time factor, 60 s log", rtf["compiled"], 50.0, "x", higher_is_better=True)
 
 
@@ -225,16 +293,27 @@ def main() -> None:
     ap.add_argument("--replay-seconds", type=float, default=60.0)
     ap.add_argument("--rig-seconds", type=float, default=20.0)
     ap.add_argument("--no-rig", action="store_true", help="skip the realtime daemon run (5.)")
+    ap.add_argument("--only", default="", help="comma-separated sections to run (step, plant, sim, replay, rig); "
+                    "default: all (but rig with --no-rig)")
     args = ap.parse_args()
+    only = {x.strip() for x in args.only.split(",") if x.strip()}
+    bad = only - set(SECTIONS)
+    if bad:
+        ap.error(f"--only: unknown section(s) {', '.join(sorted(bad))}; choose from {', '.join(SECTIONS)}")
+    run = lambda name: name in only if only else not (name == "rig" and args.no_rig)  # noqa: E731
     print_header("bench_twin: compiled twin against the pure-Python reference")
     if not twin.compiled_available():
         print(f"the compiled twin is not built ({twin.IMPORT_ERROR}): nothing to compare")
         return
-    bench_step(args.steps)
-    bench_plant(args.steps)
-    bench_sim(3)
-    bench_replay(args.replay_seconds, 2)
-    if not args.no_rig:
+    if run("step"):
+        bench_step(args.steps)
+    if run("plant"):
+        bench_plant(args.steps)
+    if run("sim"):
+        bench_sim(3)
+    if run("replay"):
+        bench_replay(args.replay_seconds, 2)
+    if run("rig"):
         bench_rig(args.rig_seconds)
 
 
