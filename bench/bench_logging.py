@@ -84,7 +84,7 @@ def run_realtime(logs: Path, rid: str, label: str, seconds: float, extra: list[s
     """One realtime rig run; prints its line and returns the plant summary (+ "cpu"), None when it failed."""
     if label == "echo floor":
         rig(logs, rid, "--scenario", "iso-c", "--duration", str(seconds), "--controllers", "echo",
-            "--set-plant", "log.enabled=false", "--no-report")
+            "--set-plant", "log.enabled=false", "--no-report", *extra)
         ps = plant_summary(logs, rid, "echo")
         if ps:
             print(f"  {label:<21} {fmt(ps['round_trip_us'])}   {100 * ps['late_share']:5.2f} %")
@@ -121,6 +121,10 @@ def main() -> None:
     ap.add_argument("--variants", default=",".join(v for v in VARIANTS if v != "logging off"),
                     help="comma-separated subset of: " + ", ".join(v for v in VARIANTS if v != "logging off"))
     ap.add_argument("--no-replay", action="store_true", help="skip replaying each variant's controller log")
+    ap.add_argument("--fifo", action="store_true",
+                    help="every run with both loops under SCHED_FIFO (realtime.sched_fifo=true, as the systemd units "
+                         "run them; the echo floor too); the logger processes stay on the normal scheduler. Needs "
+                         "CAP_SYS_NICE: as real root the rig's namespace keeps it")
     args = ap.parse_args()
     chosen = [v.strip() for v in args.variants.split(",") if v.strip()]
     bad = [v for v in chosen if v not in VARIANTS]
@@ -129,10 +133,14 @@ def main() -> None:
     if args.rounds < 1:
         ap.error("--rounds must be at least 1")
     variants = {k: VARIANTS[k] for k in ["logging off", *chosen]}
+    fifo = _both("realtime.sched_fifo", "true") if args.fifo else []
+    variants = {k: v + fifo for k, v in variants.items()}
     print_header("bench_logging: logging backends A/B in the real daemons")
     logs = Path(tempfile.mkdtemp(prefix="mrd-benchlog-"))
     t0 = time.time()
     print(f"load average at start: {load()} (2 shared cores; other jobs move these figures)")
+    if args.fifo:
+        print("both loops (and the echo floor) under SCHED_FIFO; logger processes on the normal scheduler")
     print(f"realtime, iso-c, {args.seconds:g} s each (echo floor {args.floor_seconds:g} s); plant round trip (us) "
           "p50 / p99 / p99.9 / max   late   missing")
     order = ["echo floor", *variants]
@@ -145,7 +153,7 @@ def main() -> None:
         for label in turn:
             rid = f"r{rnd}-" + label.replace(" ", "-").replace("+", "-")
             secs = args.floor_seconds if label == "echo floor" else args.seconds
-            ps = run_realtime(logs, rid, label, secs, variants.get(label, []))
+            ps = run_realtime(logs, rid, label, secs, variants.get(label, fifo))
             if ps:
                 res[label] = ps
                 last_rid[label] = rid

@@ -18,7 +18,15 @@ def _main(argv: list[str]) -> int:
 
     p = cli.ArgumentParser(prog="mrd-echo", description=__doc__.split("\n\n")[0])
     p.add_argument("--bus", default=None, help="bus spec, as for mrd-controller")
+    p.add_argument("--sched-fifo", type=int, default=0, metavar="PRIO",
+                   help="run under SCHED_FIFO at this priority (1-99), as the daemons' realtime.sched_fifo does, so "
+                        "that the floor is measured under the same scheduling (0: the normal scheduler)")
     args = p.parse_args(argv)
+    if not 0 <= args.sched_fifo <= 99:
+        raise cli.UsageError(f"--sched-fifo {args.sched_fifo}: give a priority from 1 to 99, or 0 for none")
+    if args.sched_fifo:
+        from mrd.timing import setup_realtime
+        setup_realtime(True, args.sched_fifo, -1, False)
     codec = Codec()
     bus = open_bus(args.bus)
     asm = codec.sample_assembler(max_counter_delta=14)

@@ -109,3 +109,12 @@ def test_rig_delay_sweep_lockstep_5_ms_raises_skyhooks_rms_acceleration_and_equa
 def test_rig_rejects_a_bad_delay_list(tmp_path):
     p = rig(tmp_path, "--extra-delay-ms", "0,x")
     assert p.returncode == 2 and "--extra-delay-ms: 'x' is not a number" in p.stderr and "Traceback" not in p.stderr
+
+
+@pytest.mark.parametrize("prio", ["100", "-1"])
+def test_echo_floor_rejects_a_bad_fifo_priority(prio):
+    """mrd-echo --sched-fifo (the floor under the daemons' scheduling, bench_logging --fifo): 1-99 or 0."""
+    p = subprocess.run([sys.executable, "-m", "service.echo", "--sched-fifo", prio, "--bus", "virtual:x"],
+                       capture_output=True, text=True, timeout=60)
+    assert p.returncode == 2 and "--sched-fifo" in p.stderr and "1 to 99" in p.stderr, p.stderr
+    assert "Traceback" not in p.stderr

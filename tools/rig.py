@@ -37,6 +37,7 @@ DEFAULT_CONTROLLERS = "adaptive,gradient,passive,skyhook"
 INSIDE_FLAG = "--_inside-netns"
 NETNS_SPEC = f"udp_multicast:{DEFAULT_MCAST_GROUP_V4}"
 REALTIME_MAX_SAMPLE_AGE_MS = 3.0
+ECHO_FIFO_PRIORITY = 50          # the controller's realtime.priority default: the floor runs where the controller would
 
 
 class RigError(cli.UserError):
@@ -110,6 +111,9 @@ def run_one(controller: str, scenario: str, spec: str, mode: str, out: Path, dur
     py = sys.executable
     if controller == "echo":
         cargs = [py, "-m", "service.echo", "--bus", spec]
+        if "realtime.sched_fifo=true" in controller_sets:     # the floor under the controller's scheduling
+            prio = [s.split("=", 1)[1] for s in controller_sets if s.startswith("realtime.priority=")]
+            cargs += ["--sched-fifo", prio[-1] if prio else str(ECHO_FIFO_PRIORITY)]
     else:
         cargs = [py, "-m", "service", "--bus", spec, "--controller", controller, "--log-dir", str(out),
                  "--summary-json", str(out / "controller-summary.json"), "--log-level", "warning"]
