@@ -21,7 +21,6 @@ default (CI runs the bit-identity tests once per backend with it); an explicit r
 """
 from __future__ import annotations
 
-import hashlib
 from pathlib import Path
 
 from cores import detmath
@@ -39,17 +38,11 @@ COMPILED_CONTROLLERS = ("adaptive", "adaptive-ce", "frozen", "gradient", "passiv
 
 
 def _load_twin():
-    """(module, None) or (None, why not). A build from another version of cores/_twin.c than the one
-    beside it (an editable install whose C source changed since `make venv`) is not used."""
-    try:
-        from cores import _twin as mod
-    except ImportError as exc:        # not built (no compiler at install time), or a broken build
-        return None, f"{type(exc).__name__}: {exc}"
-    src = Path(__file__).with_name("_twin.c")
-    if src.is_file() and hashlib.sha256(src.read_bytes()).hexdigest() != mod.SOURCE_SHA256:
-        return None, "stale build: cores/_twin.c changed since it was compiled; run make venv"
-    mod.set_types(StepResult, Measurement, Truth, detmath)
-    return mod, None
+    """(module, None) or (None, why not); a stale build is not used (mrd.backend.load_extension)."""
+    mod, why = _backend.load_extension("cores._twin", Path(__file__).with_name("_twin.c"), "cores/_twin.c")
+    if mod is not None:
+        mod.set_types(StepResult, Measurement, Truth, detmath)
+    return mod, why
 
 
 _twin, IMPORT_ERROR = _load_twin()

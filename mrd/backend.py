@@ -14,7 +14,10 @@ environment variable `MRD_BACKEND` (python|compiled) sets the default; an explic
 """
 from __future__ import annotations
 
+import hashlib
+import importlib
 import os
+from pathlib import Path
 
 BACKENDS = ("python", "compiled")
 ENV_VAR = "MRD_BACKEND"
@@ -94,3 +97,16 @@ def select(requested: str | None = None, stderr=None, modules=None) -> str:
         if stderr is not None:
             print(fallback_notice(), file=stderr)
     return want
+
+
+def load_extension(name: str, source: Path, shown: str):
+    """(module, None) or (None, why not) for the compiled extension `name` built from `source` (`shown` names
+    it in the message). A build from another version of the source than the one beside it (an editable
+    install whose C changed since `make venv`) is not used: the extension carries its source's SHA-256."""
+    try:
+        mod = importlib.import_module(name)
+    except ImportError as exc:        # not built (no compiler at install time), or a broken build
+        return None, f"{type(exc).__name__}: {exc}"
+    if source.is_file() and hashlib.sha256(source.read_bytes()).hexdigest() != mod.SOURCE_SHA256:
+        return None, f"stale build: {shown} changed since it was compiled; run make venv"
+    return mod, None

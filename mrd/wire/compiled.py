@@ -22,7 +22,6 @@ the doubles' exact range, ...) keeps the codec on the Python backend (`Codec.bac
 """
 from __future__ import annotations
 
-import hashlib
 from pathlib import Path
 
 from mrd import backend as _backend
@@ -38,17 +37,11 @@ _EXACT = 2 ** 53
 
 
 def _load():
-    """(module, None) or (None, why not). A build from another version of _wirec.c than the one beside it is
-    not used."""
-    try:
-        from mrd.wire import _wirec as mod
-    except ImportError as exc:        # not built (no compiler at install time), or a broken build
-        return None, f"{type(exc).__name__}: {exc}"
-    src = Path(__file__).with_name("_wirec.c")
-    if src.is_file() and hashlib.sha256(src.read_bytes()).hexdigest() != mod.SOURCE_SHA256:
-        return None, "stale build: mrd/wire/_wirec.c changed since it was compiled; run make venv"
-    mod.set_crc(TABLE, XOR_OUT)
-    return mod, None
+    """(module, None) or (None, why not); a stale build is not used (mrd.backend.load_extension)."""
+    mod, why = _backend.load_extension("mrd.wire._wirec", Path(__file__).with_name("_wirec.c"), "mrd/wire/_wirec.c")
+    if mod is not None:
+        mod.set_crc(TABLE, XOR_OUT)
+    return mod, why
 
 
 _wirec, IMPORT_ERROR = _load()
