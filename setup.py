@@ -27,24 +27,15 @@ def _sha256(path: str) -> str:
     return hashlib.sha256((HERE / path).read_bytes()).hexdigest()
 
 
-SOURCE_SHA256 = _sha256("cores/_twin.c")
-WIREC_SOURCE_SHA256 = _sha256("mrd/wire/_wirec.c")
+def _extension(name: str, source: str, hash_macro: str) -> Extension:
+    # optional: without a compiler the package installs and runs the pure-Python reference
+    return Extension(name, sources=[source], extra_compile_args=FLAGS,
+                     define_macros=[(hash_macro, f'"{_sha256(source)}"')], optional=True)
+
 
 setup(
     ext_modules=[
-        Extension(
-            "cores._twin",
-            sources=["cores/_twin.c"],
-            extra_compile_args=FLAGS,
-            define_macros=[("TWIN_SOURCE_SHA256", f'"{SOURCE_SHA256}"')],
-            optional=True,
-        ),
-        Extension(
-            "mrd.wire._wirec",
-            sources=["mrd/wire/_wirec.c"],
-            extra_compile_args=FLAGS,
-            define_macros=[("WIREC_SOURCE_SHA256", f'"{WIREC_SOURCE_SHA256}"')],
-            optional=True,
-        ),
+        _extension("cores._twin", "cores/_twin.c", "TWIN_SOURCE_SHA256"),
+        _extension("mrd.wire._wirec", "mrd/wire/_wirec.c", "WIREC_SOURCE_SHA256"),
     ],
 )

@@ -444,8 +444,10 @@ def test_without_the_extension_everything_runs_pure_python_and_says_so_once():
     assert "Traceback" not in p.stderr
 
 
-def test_without_the_extension_core_backend_compiled_is_a_config_error():
-    code = ("import sys; sys.modules['cores._twin'] = None\n"
+@pytest.mark.parametrize("module, says", [("cores._twin", "not built"), ("mrd.wire._wirec", "mrd.wire._wirec")])
+def test_without_the_extension_core_backend_compiled_is_a_config_error(module, says):
+    """Either twin missing (the core's, or the codec's): core.backend=compiled is a configuration error."""
+    code = (f"import sys; sys.modules[{module!r}] = None\n"
             "from service.config import SCHEMA\n"
             "from mrd.config import ConfigError\n"
             "SCHEMA.load(None, ['core.backend=auto'])\n"
@@ -453,7 +455,7 @@ def test_without_the_extension_core_backend_compiled_is_a_config_error():
             "except ConfigError as e:\n    print('ERR', e)\n")
     p = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert p.returncode == 0, p.stderr
-    assert p.stdout.startswith("ERR") and "core.backend" in p.stdout and "not built" in p.stdout, p.stdout
+    assert p.stdout.startswith("ERR") and "core.backend" in p.stdout and says in p.stdout, p.stdout
 
 
 def test_built_with_the_bit_exact_flags():

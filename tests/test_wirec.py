@@ -475,16 +475,7 @@ def test_without_the_extension_the_codec_runs_pure_python_and_says_so_once(also_
     assert ("compiled twin (cores._twin) is not built" in lines[0]) == also_twin
 
 
-def test_without_the_extension_core_backend_compiled_is_a_config_error():
-    code = ("import sys; sys.modules['mrd.wire._wirec'] = None\n"
-            "from service.config import SCHEMA\n"
-            "from mrd.config import ConfigError\n"
-            "SCHEMA.load(None, ['core.backend=auto'])\n"
-            "try:\n    SCHEMA.load(None, ['core.backend=compiled'])\n"
-            "except ConfigError as e:\n    print('ERR', e)\n")
-    p = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60)
-    assert p.returncode == 0, p.stderr
-    assert p.stdout.startswith("ERR") and "core.backend" in p.stdout and "mrd.wire._wirec" in p.stdout, p.stdout
+# core.backend=compiled without this extension: tests/test_twin.py, parametrized over both twins
 
 
 def test_a_build_older_than_its_source_is_not_used(monkeypatch, tmp_path):

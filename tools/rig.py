@@ -37,7 +37,6 @@ DEFAULT_CONTROLLERS = "adaptive,gradient,passive,skyhook"
 INSIDE_FLAG = "--_inside-netns"
 NETNS_SPEC = f"udp_multicast:{DEFAULT_MCAST_GROUP_V4}"
 REALTIME_MAX_SAMPLE_AGE_MS = 3.0
-ECHO_FIFO_PRIORITY = 50          # the controller's realtime.priority default: the floor runs where the controller would
 
 
 class RigError(cli.UserError):
@@ -111,9 +110,10 @@ def run_one(controller: str, scenario: str, spec: str, mode: str, out: Path, dur
     py = sys.executable
     if controller == "echo":
         cargs = [py, "-m", "service.echo", "--bus", spec]
-        if "realtime.sched_fifo=true" in controller_sets:     # the floor under the controller's scheduling
-            prio = [s.split("=", 1)[1] for s in controller_sets if s.startswith("realtime.priority=")]
-            cargs += ["--sched-fifo", prio[-1] if prio else str(ECHO_FIFO_PRIORITY)]
+        from service.config import SCHEMA as CONTROLLER_SCHEMA
+        ccfg = CONTROLLER_SCHEMA.load(None, controller_sets, os.environ)     # validated before any run
+        if ccfg["realtime.sched_fifo"]:      # the floor under the scheduling the controller would get
+            cargs += ["--sched-fifo", str(ccfg["realtime.priority"])]
     else:
         cargs = [py, "-m", "service", "--bus", spec, "--controller", controller, "--log-dir", str(out),
                  "--summary-json", str(out / "controller-summary.json"), "--log-level", "warning"]
