@@ -103,6 +103,7 @@ class DaemonShell:
             if "counters" in summary:
                 summary["counters"]["log_dropped"] = log_st.dropped
         summary["stop_signals"] = self.signals.stop_count
+        summary["realtime"] = rt          # what the real-time settings obtained (SCHED_FIFO granted or not)
         parts.report(summary)
         log.info("loop phases (us):\n%s", PhaseTimes.format(summary["phases_us"]))
         if args.summary_json:
