@@ -56,7 +56,7 @@ def _measurement_type():
     return Measurement
 
 
-def compact_step(core, d: Any, n: int, dt_s: float, law: str, measurement: type) -> tuple | None:
+def compact_step(core, d: Any, n: int, dt_s: float, law: str, measurement: type, scan: Any = None) -> tuple | None:
     """One step of the fast path: `core` stepped on compact record `d` (step `n`) and its result compared
     with the record. (r, True): no difference, the step is done; (r, False): the core stepped but the
     record is not one the fast path vouches for (a difference, or a field of an unusual type), so the
@@ -67,7 +67,11 @@ def compact_step(core, d: Any, n: int, dt_s: float, law: str, measurement: type)
     `dt_s`, the restart flag). "True" only where Comparator.diff of the expanded record and
     `step_record(n, sample, r, law)` finds nothing (exact, timing ignored): the outputs bit for bit (the
     sign of zero counts, a logged null matches a non-finite result), the frozen flags the same bools,
-    the same fault bits and mode; the sample, step and counter fields match by construction."""
+    the same fault bits and mode; the sample, step and counter fields match by construction.
+
+    scan: the compiled log scanner (`mrd.log.records.scanner`) or None (the reference): its floats_of builds
+    the Measurement and its out_same gives the out array's verdict, each returning None where it does not
+    decide (an unusual type), and then the Python below does; the verdict is the same (tests/test_replay.py)."""
     try:
         x, o, k, c, t, rs, fd, fc, f, mode = (d["in"], d["out"], d["k"], d["c"], d.get("t"), d["rs"], d["fd"],
                                               d["fc"], d["f"], d["m"])
@@ -76,17 +80,23 @@ def compact_step(core, d: Any, n: int, dt_s: float, law: str, measurement: type)
     if not (type(x) is list and len(x) == 7 and type(o) is list and len(o) == 11 and type(k) is int and k == n
             and type(c) is int and (t is None or (type(t) is list and len(t) >= 3))):
         return None
-    try:
+    meas = scan.floats_of(measurement, x, 6, math.nan) if scan is not None else None
+    if meas is None:
         try:
-            meas = _new(measurement, map(float, x[:6]))
-        except TypeError:                                        # null (NaN) in the sample
-            meas = _new(measurement, [math.nan if v is None else float(v) for v in x[:6]])
-    except (TypeError, ValueError):
-        return None
+            try:
+                meas = _new(measurement, map(float, x[:6]))
+            except TypeError:                                        # null (NaN) in the sample
+                meas = _new(measurement, [math.nan if v is None else float(v) for v in x[:6]])
+        except (TypeError, ValueError):
+            return None
     sdt = x[6]
     r = core.step(sdt if type(sdt) is float else float(sdt) if isinstance(sdt, (int, float)) else dt_s, meas,
                   bool(rs))
     w = r.W
+    if scan is not None:
+        same = scan.out_same(o, r.s1, r.current_a, r.theta, w or _NAN4, r.excitation, r.excitation_control)
+        if same is not None:          # the verdict below, in C (an equal verdict implies len(ro) == len(o) == 11)
+            return r, (same and _rest_same(r, w, x[5], fd, fc, f, mode, law))
     ro = [r.s1, r.current_a, *r.theta, *(w or _NAN4), r.excitation, r.excitation_control]
     if o == ro and 1.0 not in o:              # equal as numbers (== calls 0.0 and -0.0, 1.0 and True equal)
         zeros = o.count(0.0)
@@ -100,11 +110,16 @@ def compact_step(core, d: Any, n: int, dt_s: float, law: str, measurement: type)
         same = False
     if not same and not _floats_same(o, ro):
         return r, False
-    rfd, rfc, rf, x5 = r.frozen_damper, r.frozen_control, r.faults, x[5]
-    return r, (len(ro) == 11 and len(w) in (0, 4) and (type(x5) is float or x5 is None)
-               and type(fd) is list and len(fd) == len(rfd) and all(map(_is, fd, rfd))   # the bool singletons
-               and type(fc) is list and len(fc) == len(rfc) and all(map(_is, fc, rfc))
-               and type(f) is int and type(rf) is int and f == rf and type(mode) is str and mode == law)
+    return r, (len(ro) == 11 and _rest_same(r, w, x[5], fd, fc, f, mode, law))
+
+
+def _rest_same(r, w, x5, fd, fc, f, mode, law) -> bool:
+    """compact_step's verdict on everything but the out array."""
+    rfd, rfc, rf = r.frozen_damper, r.frozen_control, r.faults
+    return (len(w) in (0, 4) and (type(x5) is float or x5 is None)
+            and type(fd) is list and len(fd) == len(rfd) and all(map(_is, fd, rfd))   # the bool singletons
+            and type(fc) is list and len(fc) == len(rfc) and all(map(_is, fc, rfc))
+            and type(f) is int and type(rf) is int and f == rf and type(mode) is str and mode == law)
 
 
 _new = tuple.__new__
@@ -121,14 +136,20 @@ class _Given:
         return self.r
 
 
-def compact_matches(d: Any, r, law: str) -> bool:
+def compact_matches(d: Any, r, law: str, scan: Any = None) -> bool:
     """compact_step's verdict on compact record `d` for the core result `r`: True only where the full way
-    finds no difference (tests/test_replay.py holds it against Comparator.diff)."""
-    out = compact_step(_Given(r), d, d.get("k") if isinstance(d, dict) else -1, 1e-3, law, _measurement_type())
+    finds no difference (tests/test_replay.py holds it against Comparator.diff); `scan` as compact_step's."""
+    out = compact_step(_Given(r), d, d.get("k") if isinstance(d, dict) else -1, 1e-3, law, _measurement_type(),
+                       scan)
     return out is not None and out[1]
 
 
 _copysign, _is = math.copysign, operator.is_
+
+
+def _scanner_built() -> bool:
+    from mrd.log.records import compiled_available
+    return compiled_available()
 
 
 def _zeros_same(logged: list, replayed: list) -> bool:
@@ -308,6 +329,7 @@ def replay(path: str | Path, overrides: Iterable[str] = (), comparator: Comparat
 
     from mrd.log.format import LogError
     from mrd.log.reader import LogReadReport, iter_messages
+    from mrd.log.records import scanner
     from service.config import core_config
     from cores import twin
     from service.daemon import step_record
@@ -334,8 +356,11 @@ def replay(path: str | Path, overrides: Iterable[str] = (), comparator: Comparat
     # the compact records (the daemon's default log.record) as stored when the fast path compares them
     topics = (SAMPLE_TOPIC, STEP_TOPIC, COMPACT_TOPIC) if fast_path_applies(comparator, whatif) else \
         (SAMPLE_TOPIC, STEP_TOPIC)
+    # the compiled log scanner with the compiled backend when built (the python backend: the reference
+    # throughout; the records and verdicts are the same either way)
+    scan = scanner("compiled") if backend == "compiled" and _scanner_built() else None
     try:
-        msgs = iter_messages(path, topics, report=rep, on_record=side)
+        msgs = iter_messages(path, topics, report=rep, on_record=side, backend="compiled" if scan else "python")
     except LogError as e:
         raise cli.InputError(str(e)) from None
     expected = _count_steps(path) if progress is not None else None
@@ -361,7 +386,7 @@ def replay(path: str | Path, overrides: Iterable[str] = (), comparator: Comparat
                 # the fast path (see compact_step): the compact record against the core's result as they
                 # are, without the two full records; anything it cannot vouch for goes the full way below
                 if fast and core is not None and pending is None:
-                    out = compact_step(core, d, n, dt_s, law, Measurement)
+                    out = compact_step(core, d, n, dt_s, law, Measurement, scan)
                     if out is not None:
                         r, same = out
                         if same:

@@ -20,7 +20,7 @@ from mcap.records import Attachment, Channel, Metadata, Schema, Statistics
 
 from mrd import logschemas
 from mrd.log.format import LogError
-from mrd.log.records import MessageRecord, SkippedMessages, is_file, open_checked, records
+from mrd.log.records import MessageRecord, SkippedMessages, is_file, open_checked, records, scanner
 
 __all__ = ["LogReadReport", "LogMessage", "LogAttachment", "LogReadResult", "iter_messages", "iter_log",
            "read_log", "read_attachments", "read_metadata"]
@@ -83,7 +83,8 @@ class LogAttachment:
 def iter_messages(path: str | os.PathLike | IO[bytes], topics: Iterable[str] | None = None, *,
                   report: LogReadReport | None = None, order: str = "file",
                   reorder_window_ns: int = 1_000_000_000,
-                  on_record: Callable[[Any], None] | None = None, expand: bool = True) -> Iterator[LogMessage]:
+                  on_record: Callable[[Any], None] | None = None, expand: bool = True,
+                  backend: str | None = None) -> Iterator[LogMessage]:
     """Yield the decoded messages of `path` (see `iter_log`) as `LogMessage` tuples, with sequence.
 
     on_record: called with every mcap `Attachment` and `Metadata` record met on the way, in file order
@@ -92,6 +93,8 @@ def iter_messages(path: str | os.PathLike | IO[bytes], topics: Iterable[str] | N
     /controller/step_compact) comes out as the full records it stands for (/controller/sample and
     /controller/step, with its log time and sequence), so a reader sees the same messages in both kinds
     of log; the compact record itself only when its own topic is asked for. False: as stored.
+    backend: the chunk scan's (`mrd.log.records.scanner`: python, compiled or None, the default); the
+    messages are the same either way.
     """
     if order not in ("file", "log_time"):
         raise LogError(f"iter_log order {order!r} must be 'file' or 'log_time'")
@@ -100,14 +103,16 @@ def iter_messages(path: str | os.PathLike | IO[bytes], topics: Iterable[str] | N
     f = open_checked(path)  # a missing or non-MCAP file fails here, not at the first next()
     if not is_file(path):
         f.close()
-    gen = _decoded(path, wanted, rep, on_record, expand)
+    scanner(backend)       # a backend request that cannot be met fails here, not at the first next()
+    gen = _decoded(path, wanted, rep, on_record, expand, backend)
     if order == "log_time":
         gen = _reordered(gen, reorder_window_ns)
     return gen
 
 
 def _decoded(path: str | os.PathLike | IO[bytes], wanted: set[str] | None, rep: LogReadReport,
-             side: Callable[[Any], None] | None = None, expand: bool = True) -> Iterator[LogMessage]:
+             side: Callable[[Any], None] | None = None, expand: bool = True,
+             backend: str | None = None) -> Iterator[LogMessage]:
     """Decode the messages of `path`; `side` receives every Attachment and Metadata record.
 
     The messages of channels whose topic is not wanted (and not expanded into a wanted one) are only
@@ -121,7 +126,7 @@ def _decoded(path: str | os.PathLike | IO[bytes], wanted: set[str] | None, rep: 
     expanders = logschemas.EXPANDERS if expand else {}
     topics = rep.topics
     message_record = MessageRecord
-    for rec in records(path, rep, skip):
+    for rec in records(path, rep, skip, backend):
         if type(rec) is message_record:
             ch = channels.get(rec[0])
             if ch is None:

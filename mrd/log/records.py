@@ -13,17 +13,47 @@ per controller step), and it raises at the first damage.
 from __future__ import annotations
 
 import collections
+import functools
 import os
 import struct
 import threading
+from pathlib import Path
 from typing import IO, Any, Container, Iterator, NamedTuple
 
 from mcap.exceptions import McapError
 from mcap.records import Attachment, Channel, Footer, Metadata, Schema, Statistics
 
+from mrd import backend as _backend
 from mrd.log.format import LogError
 
-__all__ = ["open_checked", "records", "is_file", "MessageRecord", "SkippedMessages", "TRUNCATION_ERRORS"]
+__all__ = ["open_checked", "records", "is_file", "MessageRecord", "SkippedMessages", "TRUNCATION_ERRORS",
+           "MODULE", "IMPORT_ERROR", "compiled_available", "scanner"]
+
+# The compiled twin of the chunk scan (issue 17; docs/backend.md): mrd.log._scanc, built from mrd/log/_scanc.c
+# by setup.py (optional). `_records_of_py` below stays the reference; the twin gives the same records, the
+# same `skipped` ids and, on damage, hands the chunk to the reference, so it raises what the reference raises
+# (tests/test_scanc.py). It also holds two helpers of tools.core_replay's compact fast path (out_same,
+# floats_of), which mrd/ does not import.
+MODULE = "mrd.log._scanc"
+
+
+def _load():
+    """(module, None) or (None, why not); a stale build is not used (mrd.backend.load_extension)."""
+    return _backend.load_extension(MODULE, Path(__file__).with_name("_scanc.c"), "mrd/log/_scanc.c")
+
+
+_scanc, IMPORT_ERROR = _load()
+_backend.register(MODULE, "compiled log scanner", IMPORT_ERROR)
+
+
+def compiled_available() -> bool:
+    return _scanc is not None
+
+
+def scanner(backend: str | None = None):
+    """The compiled scanner module for a backend request (mrd.backend.select's rules: None / "auto" is the
+    default, compiled when built; an explicit compiled without it is a BackendError), or None for python."""
+    return _scanc if _backend.select(backend, None, (MODULE,)) == "compiled" else None
 
 
 def _truncation_errors() -> tuple[type[BaseException], ...]:
@@ -167,7 +197,7 @@ def _chunk_records(body: bytes) -> Iterator[Any]:
     data, bad = _chunk_data(body)
     if bad:
         raise McapError(bad)
-    return iter(_records_of(data))
+    return iter(_records_of_py(data))
 
 
 class MessageRecord(NamedTuple):
@@ -193,9 +223,9 @@ class SkippedMessages:
         return f"SkippedMessages({self.counts!r})"
 
 
-def _records_of(data: bytes, skip: Container[int] = (), skipped: list[int] | None = None) -> list[Any]:
-    """The Schema, Channel and Message records of uncompressed chunk records `data`; the messages of
-    channels in `skip` are not built, their channel ids go to `skipped`. Raises on an overrun (and on a
+def _records_of_py(data: bytes, skip: Container[int] = (), skipped: list[int] | None = None) -> list[Any]:
+    """The reference (mrd.log._scanc.records_of is its compiled twin): the Schema, Channel and Message
+    records of uncompressed chunk records `data`; the messages of channels in `skip` are not built, their channel ids go to `skipped`. Raises on an overrun (and on a
     cut message header, with or without `skip`)."""
     head, head_ch, msg_head = _REC_HEAD.unpack_from, _REC_HEAD_CH.unpack_from, _MSG_HEAD.unpack_from
     new, msg = tuple.__new__, MessageRecord
@@ -233,6 +263,16 @@ def _records_of(data: bytes, skip: Container[int] = (), skipped: list[int] | Non
     if pos != n:
         raise McapError("chunk records overrun the chunk")
     return out
+
+
+_records_of = _records_of_py
+_PARSE_CHANNEL = functools.partial(_parse, Channel)
+_PARSE_SCHEMA = functools.partial(_parse, Schema)
+
+
+def _records_of_c(data: bytes, skip: Container[int] = (), skipped: list[int] | None = None) -> list[Any]:
+    """`_records_of_py` in C (mrd.log._scanc): the same list, `skipped` and errors (damage goes to the reference)."""
+    return _scanc.records_of(data, skip, skipped, MessageRecord, _PARSE_CHANNEL, _PARSE_SCHEMA, _records_of_py)
 
 
 def _resync(f: IO[bytes], start: int, size: int, report: Any) -> int | None:
@@ -298,7 +338,8 @@ def _summary_channels(f: IO[bytes], size: int) -> tuple[list[Any], bool]:
         f.seek(8)
 
 
-def records(path: str | os.PathLike | IO[bytes], report: Any, skip: Container[int] = ()) -> Iterator[Any]:
+def records(path: str | os.PathLike | IO[bytes], report: Any, skip: Container[int] = (),
+            backend: str | None = None) -> Iterator[Any]:
     """Yield the MCAP records of `path` in file order; stop quietly at a cut end, skip damage.
 
     `path` may be an open binary file object (rewound when seekable; left open): every reader here
@@ -319,9 +360,13 @@ def records(path: str | os.PathLike | IO[bytes], report: Any, skip: Container[in
     skip: channel ids whose messages are not yielded (the caller may add to it while it iterates; it
     applies from the next chunk on): each chunk's skipped messages come out as one `SkippedMessages`
     after its other records, so the caller can still count them. Damage is found as without it.
+    backend: the chunk scan's (`scanner`): python, compiled or None (the default: compiled when built);
+    the records are the same either way.
     """
     import zlib
     import contextlib
+
+    records_of = _records_of_c if scanner(backend) is not None else _records_of_py
 
     report.path = _source_name(path)
     f = open_checked(path)
@@ -380,11 +425,11 @@ def records(path: str | os.PathLike | IO[bytes], report: Any, skip: Container[in
                         try:
                             if skip:
                                 ids: list[int] = []
-                                recs = _records_of(data, skip, ids)
+                                recs = records_of(data, skip, ids)
                                 if ids:
                                     recs.append(SkippedMessages(dict(collections.Counter(ids))))
                             else:
-                                recs = _records_of(data)
+                                recs = records_of(data)
                         except TRUNCATION_ERRORS as e:
                             bad = f"records do not parse ({type(e).__name__})"
                     if bad is not None:
