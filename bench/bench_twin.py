@@ -175,7 +175,7 @@ def bench_replay(seconds: float, repeat: int) -> None:
 
     from cores.plant import Measurement
     from mrd.log.reader import LogReadReport, iter_messages, read_attachments
-    from mrd.log.records import records
+    from mrd.log.records import compiled_available as scanner_built, records, scanner
     from service.config import SCHEMA, core_config
     from tools import core_replay as rp
 
@@ -217,12 +217,15 @@ def bench_replay(seconds: float, repeat: int) -> None:
         # for, the others skipped unparsed; JSON), the core, the compact records' fast compare
         topics = (rp.SAMPLE_TOPIC, rp.STEP_TOPIC, rp.COMPACT_TOPIC)
         skip = {c.id for c in records(ctrl, LogReadReport()) if isinstance(c, Channel) and c.topic not in topics}
+        # the reader as the compiled replay runs it: the compiled log scanner (mrd.log._scanc) when built
+        scan = scanner("compiled") if scanner_built() else None
+        rbe = "compiled" if scan is not None else "python"
         gc.disable()
         t = time.perf_counter()
-        msgs = list(iter_messages(ctrl, topics))
+        msgs = list(iter_messages(ctrl, topics, backend=rbe))
         t_read = time.perf_counter() - t
         t = time.perf_counter()
-        sum(1 for _ in records(ctrl, LogReadReport(), skip))
+        sum(1 for _ in records(ctrl, LogReadReport(), skip, backend=rbe))
         t_rec = time.perf_counter() - t
         recs = [m.data for m in msgs if m.topic == rp.COMPACT_TOPIC]
         assert len(recs) == n, "the log has no compact records: the per-step split below is for them"
@@ -241,14 +244,15 @@ def bench_replay(seconds: float, repeat: int) -> None:
         # the fast path's step (tools.core_replay.compact_step: inputs, the compiled core, the compare)
         core = twin.make_core(cfg, "compiled")
         t = time.perf_counter()
-        ok = sum(1 for i, d in enumerate(recs) if rp.compact_step(core, d, i, 1e-3, "adaptive", Measurement)[1])
+        ok = sum(1 for i, d in enumerate(recs) if rp.compact_step(core, d, i, 1e-3, "adaptive", Measurement, scan)[1])
         t_fast = time.perf_counter() - t - t_core["compiled"]
         gc.enable()
         assert ok == n, f"{n - ok} steps left the fast path"
         rest = n * 1e-3 / rtf["compiled"] - t_read - t_core["compiled"] - t_fast
-        print(f"   per step: read {us(t_read):.1f} us (MCAP records {us(t_rec):.1f} us, the rest JSON of 1 message), "
+        print(f"   per step: read {us(t_read):.1f} us (MCAP records {us(t_rec):.1f} us with the {rbe} log scanner, "
+              "the rest JSON of 1 message), "
               + ", ".join(f"core {be} {us(t_core[be]):.1f} us" for be in BACKENDS)
-              + f", the compact records' fast path (inputs + compare) {us(t_fast):.1f} us, the rest of the loop "
+              + f", the compact records' fast path (inputs + compare, {rbe}) {us(t_fast):.1f} us, the rest of the loop "
               f"{us(rest):.1f} us (compiled)")
         print(f"   without the core, reading + inputs + compare bound replay at "
               f"{n * 1e-3 / (t_read + t_fast):.0f}x real time")

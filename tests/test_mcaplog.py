@@ -459,13 +459,14 @@ def test_a_topic_filtered_read_skips_other_messages_unbuilt_and_reports_the_same
     src.write_bytes(bytes(data))
     built = []
 
-    def counting(path, report, skip=()):
-        for rec in records.records(path, report, skip):
+    def counting(path, report, skip=(), backend=None):
+        for rec in records.records(path, report, skip, backend):
             built.append(type(rec) is records.MessageRecord)
             yield rec
 
     def read(topics, expand, skipping):
-        monkeypatch.setattr(reader, "records", counting if skipping else lambda p, r, skip=(): counting(p, r))
+        monkeypatch.setattr(reader, "records", counting if skipping else
+                            lambda p, r, skip=(), backend=None: counting(p, r, (), backend))
         rep = LogReadReport()
         built.clear()
         msgs = list(iter_messages(src, topics, report=rep, expand=expand))

@@ -353,6 +353,7 @@ from mrd import logschemas  # noqa: E402
 from mrd.log.reader import iter_messages  # noqa: E402
 from service.daemon import step_record  # noqa: E402
 from tools.core_replay import compact_matches  # noqa: E402
+from mrd.log.records import _scanc as _SCAN  # noqa: E402  (None where mrd.log._scanc is not built)
 
 COMPACT = logschemas.TOPIC_STEP_COMPACT
 
@@ -602,13 +603,16 @@ def test_compact_matches_never_calls_a_difference_equal(base, edits, replayed_ed
     s = rp.sample_from_dict(sd)
     full = Comparator().diff(logged, step_record(7, s, r, "adaptive"), fast=False)
     fast = compact_matches(json.loads(json.dumps(d)), r, "adaptive")
+    if _SCAN is not None:                    # the compiled scanner's verdict (out_same, floats_of) is the same
+        assert compact_matches(json.loads(json.dumps(d)), r, "adaptive", _SCAN) is fast, (d, r)
     if fast:
         assert full == [], (d, r, full)
     if not full and not edits and flag_edit in (None, "x5_null") and not replayed_edits and flip is None:
         assert fast                          # a record as the daemon wrote it takes the fast path
 
 
-def test_compact_matches_on_nan_bits_and_zero_signs():
+@pytest.mark.parametrize("scan", [None, _SCAN] if _SCAN is not None else [None], ids=["python", "compiled"][:1 + (_SCAN is not None)])
+def test_compact_matches_on_nan_bits_and_zero_signs(scan):
     """Direct cases: a logged null matches a NaN result whatever its payload (the log cannot hold NaN
     bits; Comparator's rule); a logged number never matches a NaN; 0.0 and -0.0 differ both ways; one ulp
     differs."""
@@ -625,22 +629,22 @@ def test_compact_matches_on_nan_bits_and_zero_signs():
                 "fc": [False] * 4, "f": 0, "m": "adaptive"}
 
     out = [0.5, 0.0, 1.5, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 0.25, 0.125]
-    assert compact_matches(rec(list(out)), res(), "adaptive")
-    assert not compact_matches(rec([0.5, -0.0] + out[2:]), res(), "adaptive")        # the one zero
-    assert not compact_matches(rec(list(out)), res(current_a=-0.0), "adaptive")
+    assert compact_matches(rec(list(out)), res(), "adaptive", scan)
+    assert not compact_matches(rec([0.5, -0.0] + out[2:]), res(), "adaptive", scan)        # the one zero
+    assert not compact_matches(rec(list(out)), res(current_a=-0.0), "adaptive", scan)
     two = out[:5] + [0.0] + out[6:]                                                 # two zeros, either flipped
-    assert compact_matches(rec(list(two)), res(W=(0.0, 5.0, 6.0, 7.0)), "adaptive")
-    assert not compact_matches(rec(list(two)), res(W=(-0.0, 5.0, 6.0, 7.0)), "adaptive")
-    assert not compact_matches(rec(two[:1] + [-0.0] + two[2:]), res(W=(0.0, 5.0, 6.0, 7.0)), "adaptive")
-    assert not compact_matches(rec(out[:2] + [1.0] + out[3:]), res(), "adaptive")      # 1.0 for 1.5
-    assert compact_matches(rec(out[:2] + [1.0] + out[3:]), res(theta=(1.0, 2.0, 3.0)), "adaptive")
-    assert not compact_matches(rec([math.nextafter(0.5, 1.0)] + out[1:]), res(), "adaptive")
+    assert compact_matches(rec(list(two)), res(W=(0.0, 5.0, 6.0, 7.0)), "adaptive", scan)
+    assert not compact_matches(rec(list(two)), res(W=(-0.0, 5.0, 6.0, 7.0)), "adaptive", scan)
+    assert not compact_matches(rec(two[:1] + [-0.0] + two[2:]), res(W=(0.0, 5.0, 6.0, 7.0)), "adaptive", scan)
+    assert not compact_matches(rec(out[:2] + [1.0] + out[3:]), res(), "adaptive", scan)      # 1.0 for 1.5
+    assert compact_matches(rec(out[:2] + [1.0] + out[3:]), res(theta=(1.0, 2.0, 3.0)), "adaptive", scan)
+    assert not compact_matches(rec([math.nextafter(0.5, 1.0)] + out[1:]), res(), "adaptive", scan)
     for payload in (1, 0x5555, 0x7FFFFFFFFFFFF):
-        assert compact_matches(rec(out[:9] + [None, 0.125]), res(excitation=_nan(payload)), "adaptive")
-        assert not compact_matches(rec(list(out)), res(excitation=_nan(payload)), "adaptive")
-    assert compact_matches(rec(out[:9] + [None, 0.125]), res(excitation=-math.inf), "adaptive")
-    assert not compact_matches(rec(out[:2] + [True] + out[3:]), res(theta=(1.0, 2.0, 3.0)), "adaptive")
-    assert not compact_matches(rec(out[:1] + [False] + out[2:]), res(), "adaptive")
+        assert compact_matches(rec(out[:9] + [None, 0.125]), res(excitation=_nan(payload)), "adaptive", scan)
+        assert not compact_matches(rec(list(out)), res(excitation=_nan(payload)), "adaptive", scan)
+    assert compact_matches(rec(out[:9] + [None, 0.125]), res(excitation=-math.inf), "adaptive", scan)
+    assert not compact_matches(rec(out[:2] + [True] + out[3:]), res(theta=(1.0, 2.0, 3.0)), "adaptive", scan)
+    assert not compact_matches(rec(out[:1] + [False] + out[2:]), res(), "adaptive", scan)
 
 
 _ODD_EDITS = {

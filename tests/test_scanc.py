@@ -191,14 +191,18 @@ def test_damage_raises_what_the_reference_raises():
 
 
 def test_backend_selection(monkeypatch):
+    monkeypatch.delenv(_backend.ENV_VAR, raising=False)
     assert R.scanner("python") is None
     if R.compiled_available():
         assert R.scanner("compiled") is scanc and R.scanner(None) is scanc
         monkeypatch.setenv(_backend.ENV_VAR, "python")
         assert R.scanner(None) is None
     else:
+        assert R.scanner(None) is None
         with pytest.raises(_backend.BackendError):
             R.scanner("compiled")
+    monkeypatch.setenv(_backend.ENV_VAR, "compiled")
+    assert R.scanner(None) is scanc           # None where not built: the reader does not fail for it
 
 
 # ------------------------------------------------------------------------------- compact_step's helpers
@@ -289,3 +293,39 @@ def test_floats_of_is_the_python_measurement(vals):
         return
     assert type(got) is Measurement and not isinstance(want, Exception)
     assert [struct.pack("<d", v) for v in got] == [struct.pack("<d", v) for v in want]
+
+
+@needs_c
+@settings(max_examples=1000, deadline=None)
+@given(a=st.one_of(st.lists(st.sampled_from([True, False, 1, 0, None]), max_size=5), st.tuples(st.booleans())),
+       b=st.lists(st.sampled_from([True, False, 1, 0, None]), max_size=5),
+       kind=st.sampled_from(["tuple", "list", "iter_sized", "unsized"]))
+def test_all_is_is_the_python_check(a, b, kind):
+    import operator
+
+    class Sized:                      # a sized iterable that is neither a tuple nor a list
+        def __init__(self, v):
+            self.v = v
+
+        def __len__(self):
+            return len(self.v)
+
+        def __iter__(self):
+            return iter(self.v)
+
+    bb = {"tuple": tuple(b), "list": list(b), "iter_sized": Sized(b), "unsized": iter(b)}[kind]
+
+    def py():
+        try:
+            return type(a) is list and len(a) == len(bb) and all(map(operator.is_, a, bb))
+        except TypeError as e:
+            return type(e)
+
+    want = py()
+    if kind == "unsized":
+        bb = iter(b)
+    try:
+        got = scanc.all_is(a, bb)
+    except TypeError as e:
+        got = type(e)
+    assert got is want

@@ -71,7 +71,8 @@ def compact_step(core, d: Any, n: int, dt_s: float, law: str, measurement: type,
 
     scan: the compiled log scanner (`mrd.log.records.scanner`) or None (the reference): its floats_of builds
     the Measurement and its out_same gives the out array's verdict, each returning None where it does not
-    decide (an unusual type), and then the Python below does; the verdict is the same (tests/test_replay.py)."""
+    decide (an unusual type), and then the Python below does; its all_is is the flags' `all(map(_is, ...))`
+    with its type and length checks; the verdict is the same (tests/test_replay.py)."""
     try:
         x, o, k, c, t, rs, fd, fc, f, mode = (d["in"], d["out"], d["k"], d["c"], d.get("t"), d["rs"], d["fd"],
                                               d["fc"], d["f"], d["m"])
@@ -96,7 +97,12 @@ def compact_step(core, d: Any, n: int, dt_s: float, law: str, measurement: type,
     if scan is not None:
         same = scan.out_same(o, r.s1, r.current_a, r.theta, w or _NAN4, r.excitation, r.excitation_control)
         if same is not None:          # the verdict below, in C (an equal verdict implies len(ro) == len(o) == 11)
-            return r, (same and _rest_same(r, w, x[5], fd, fc, f, mode, law))
+            if not same:
+                return r, False
+            rf, x5 = r.faults, x[5]
+            return r, (len(w) in (0, 4) and (type(x5) is float or x5 is None)
+                       and scan.all_is(fd, r.frozen_damper) and scan.all_is(fc, r.frozen_control)
+                       and type(f) is int and type(rf) is int and f == rf and type(mode) is str and mode == law)
     ro = [r.s1, r.current_a, *r.theta, *(w or _NAN4), r.excitation, r.excitation_control]
     if o == ro and 1.0 not in o:              # equal as numbers (== calls 0.0 and -0.0, 1.0 and True equal)
         zeros = o.count(0.0)
@@ -110,16 +116,11 @@ def compact_step(core, d: Any, n: int, dt_s: float, law: str, measurement: type,
         same = False
     if not same and not _floats_same(o, ro):
         return r, False
-    return r, (len(ro) == 11 and _rest_same(r, w, x[5], fd, fc, f, mode, law))
-
-
-def _rest_same(r, w, x5, fd, fc, f, mode, law) -> bool:
-    """compact_step's verdict on everything but the out array."""
-    rfd, rfc, rf = r.frozen_damper, r.frozen_control, r.faults
-    return (len(w) in (0, 4) and (type(x5) is float or x5 is None)
-            and type(fd) is list and len(fd) == len(rfd) and all(map(_is, fd, rfd))   # the bool singletons
-            and type(fc) is list and len(fc) == len(rfc) and all(map(_is, fc, rfc))
-            and type(f) is int and type(rf) is int and f == rf and type(mode) is str and mode == law)
+    rfd, rfc, rf, x5 = r.frozen_damper, r.frozen_control, r.faults, x[5]
+    return r, (len(ro) == 11 and len(w) in (0, 4) and (type(x5) is float or x5 is None)
+               and type(fd) is list and len(fd) == len(rfd) and all(map(_is, fd, rfd))   # the bool singletons
+               and type(fc) is list and len(fc) == len(rfc) and all(map(_is, fc, rfc))
+               and type(f) is int and type(rf) is int and f == rf and type(mode) is str and mode == law)
 
 
 _new = tuple.__new__

@@ -1,6 +1,6 @@
 /* The compiled twin of the replay read path (issue 17): mrd.log._scanc, loaded by mrd/log/records.py.
  *
- * Three functions, each the twin of a pure-Python reference that stays the definition (docs/backend.md):
+ * Four functions, each the twin of a pure-Python reference that stays the definition (docs/backend.md):
  *
  * records_of(data, skip, skipped, message_type, parse_channel, parse_schema, fallback)
  *     mrd.log.records._records_of_py: the Schema, Channel and Message records of uncompressed chunk records.
@@ -19,6 +19,9 @@
  *         or _floats_same(logged, ro)
  *     decides it (list == compares by identity first, then by value), and None for anything else (an
  *     element neither an exact float nor None, a part of another type): then the Python code decides.
+ *
+ * all_is(a, b)
+ *     type(a) is list and len(a) == len(b) and all(map(operator.is_, a, b)), as Python evaluates it.
  *
  * floats_of(cls, values, n, nan)
  *     tuple.__new__(cls, map(float, values[:n])) with None as `nan`, for a list whose first n items are
@@ -346,7 +349,54 @@ fail:
     return NULL;
 }
 
+/* ---------------------------------------------------------------------------------------------- all_is */
+
+static PyObject *all_is(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (nargs != 2) {
+        PyErr_SetString(PyExc_TypeError, "all_is(a, b)");
+        return NULL;
+    }
+    PyObject *a = args[0], *b = args[1];
+    if (!PyList_CheckExact(a))
+        Py_RETURN_FALSE;
+    Py_ssize_t n = PyObject_Size(b);
+    if (n < 0)
+        return NULL;
+    if (n != PyList_GET_SIZE(a))
+        Py_RETURN_FALSE;
+    if (PyTuple_CheckExact(b) || PyList_CheckExact(b)) {
+        PyObject **items = PySequence_Fast_ITEMS(b);
+        for (Py_ssize_t i = 0; i < n && i < PyList_GET_SIZE(a); i++)
+            if (PyList_GET_ITEM(a, i) != items[i])
+                Py_RETURN_FALSE;
+        Py_RETURN_TRUE;
+    }
+    PyObject *it = PyObject_GetIter(b);
+    if (it == NULL)
+        return NULL;
+    for (Py_ssize_t i = 0; i < PyList_GET_SIZE(a); i++) {
+        PyObject *y = PyIter_Next(it);
+        if (y == NULL) {
+            Py_DECREF(it);
+            if (PyErr_Occurred())
+                return NULL;
+            Py_RETURN_TRUE;
+        }
+        int same = PyList_GET_ITEM(a, i) == y;
+        Py_DECREF(y);
+        if (!same) {
+            Py_DECREF(it);
+            Py_RETURN_FALSE;
+        }
+    }
+    Py_DECREF(it);
+    Py_RETURN_TRUE;
+}
+
 static PyMethodDef module_methods[] = {
+    {"all_is", (PyCFunction)(void (*)(void))all_is, METH_FASTCALL,
+     "all_is(a, b): type(a) is list and len(a) == len(b) and all(map(operator.is_, a, b))"},
     {"records_of", (PyCFunction)(void (*)(void))records_of, METH_FASTCALL,
      "records_of(data, skip, skipped, message_type, parse_channel, parse_schema, fallback): the twin of "
      "mrd.log.records._records_of_py"},

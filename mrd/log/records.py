@@ -51,8 +51,11 @@ def compiled_available() -> bool:
 
 
 def scanner(backend: str | None = None):
-    """The compiled scanner module for a backend request (mrd.backend.select's rules: None / "auto" is the
-    default, compiled when built; an explicit compiled without it is a BackendError), or None for python."""
+    """The compiled scanner module for a backend request, or None for python. None / "auto": compiled when
+    built, unless MRD_BACKEND=python (a reader never fails for want of it: the records are the same); an
+    explicit `compiled` without it is a BackendError (mrd.backend.select's rule)."""
+    if _backend.normalise(backend) is None:
+        return _scanc if os.environ.get(_backend.ENV_VAR, "").strip().lower() != "python" else None
     return _scanc if _backend.select(backend, None, (MODULE,)) == "compiled" else None
 
 
