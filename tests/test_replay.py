@@ -611,7 +611,8 @@ def test_compact_matches_never_calls_a_difference_equal(base, edits, replayed_ed
         assert fast                          # a record as the daemon wrote it takes the fast path
 
 
-@pytest.mark.parametrize("scan", [None, _SCAN] if _SCAN is not None else [None], ids=["python", "compiled"][:1 + (_SCAN is not None)])
+@pytest.mark.parametrize("scan", [None, _SCAN] if _SCAN is not None else [None],
+                         ids=["python", "compiled"][:1 + (_SCAN is not None)])
 def test_compact_matches_on_nan_bits_and_zero_signs(scan):
     """Direct cases: a logged null matches a NaN result whatever its payload (the log cannot hold NaN
     bits; Comparator's rule); a logged number never matches a NaN; 0.0 and -0.0 differ both ways; one ulp

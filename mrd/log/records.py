@@ -228,8 +228,8 @@ class SkippedMessages:
 
 def _records_of_py(data: bytes, skip: Container[int] = (), skipped: list[int] | None = None) -> list[Any]:
     """The reference (mrd.log._scanc.records_of is its compiled twin): the Schema, Channel and Message
-    records of uncompressed chunk records `data`; the messages of channels in `skip` are not built, their channel ids go to `skipped`. Raises on an overrun (and on a
-    cut message header, with or without `skip`)."""
+    records of uncompressed chunk records `data`; the messages of channels in `skip` are not built, their
+    channel ids go to `skipped`. Raises on an overrun (and on a cut message header, with or without `skip`)."""
     head, head_ch, msg_head = _REC_HEAD.unpack_from, _REC_HEAD_CH.unpack_from, _MSG_HEAD.unpack_from
     new, msg = tuple.__new__, MessageRecord
     op_message, op_channel, op_schema = _OP_MESSAGE, _OP_CHANNEL, _OP_SCHEMA
