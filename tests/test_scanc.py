@@ -329,3 +329,47 @@ def test_all_is_is_the_python_check(a, b, kind):
     except TypeError as e:
         got = type(e)
     assert got is want
+
+
+_NO_SCANC = r"""
+import sys
+sys.modules["mrd.log._scanc"] = None
+from mrd import backend
+from mrd.log import records
+from mrd.log.reader import iter_messages
+from tools import core_replay
+assert not records.compiled_available() and records.IMPORT_ERROR
+print(records.scanner(None), records.scanner("python"))
+try:
+    records.scanner("compiled")
+except backend.BackendError as e:
+    print("ERR", e)
+print(len(list(iter_messages(sys.argv[1]))))
+r = core_replay.replay(sys.argv[1], backend=sys.argv[2])
+print(r.matched, r.steps, r.backend)
+print(backend.fallback_notice())
+"""
+
+
+@pytest.mark.parametrize("be", ["python", "compiled"])
+def test_without_the_extension_the_reader_and_replay_run_pure_python(be):
+    import os
+    import subprocess
+    import sys
+
+    from cores import twin
+
+    if be == "compiled" and not twin.compiled_available():
+        pytest.skip("the compiled twin is not built")
+    env = dict(os.environ)
+    env.pop(_backend.ENV_VAR, None)
+    root = Path(__file__).resolve().parents[1]
+    p = subprocess.run([sys.executable, "-c", _NO_SCANC, str(LOGS[0]), be], cwd=root, env=env, capture_output=True,
+                       text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    out = p.stdout.splitlines()
+    assert out[0] == "None None", p.stdout
+    assert out[1].startswith("ERR the compiled backend was asked for but mrd.log._scanc is not built"), p.stdout
+    assert int(out[2]) > 100 and out[3] == f"True 251 {be}", p.stdout
+    assert "compiled log scanner (mrd.log._scanc) is not built" in out[4], p.stdout
+    assert "Traceback" not in p.stderr
