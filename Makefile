@@ -12,7 +12,7 @@ venv: $(STAMP)
 
 # What a fresh machine lacks is said in one line: an old Python, or no venv module (Debian/Ubuntu ship it
 # apart, as python3-venv).
-$(STAMP): pyproject.toml requirements.lock setup.py cores/_twin.c mrd/wire/_wirec.c
+$(STAMP): pyproject.toml requirements.lock setup.py cores/_twin.c mrd/wire/_wirec.c mrd/log/_ringc.c
 	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else "make: Python 3.11 or newer is needed, $(PYTHON) is " + sys.version.split()[0] + ": install one and run make PYTHON=python3.X")' \
 	  || exit 1
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV) || { rm -rf $(VENV); \

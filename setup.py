@@ -1,6 +1,6 @@
-"""The compiled twins of the hot path (issue 17): two plain C extensions beside the pure-Python reference,
-`cores._twin` (controller core, plant) and `mrd.wire._wirec` (the codec's check and pack; in the library
-floor, which does not import cores/). Everything else about the package is in pyproject.toml.
+"""The compiled twins of the hot path (issue 17): plain C extensions beside the pure-Python reference,
+`cores._twin` (controller core, plant), `mrd.wire._wirec` (the codec's check and pack) and `mrd.log._ringc`
+(the log ring's producer, issue 13; both in the library floor, which does not import cores/). Everything else about the package is in pyproject.toml.
 
 Why hand-written C extensions: setuptools alone builds them (no build-time dependency beyond what
 pyproject's [build-system] already needs, so `pip install --no-build-isolation -e .` keeps working from
@@ -37,5 +37,6 @@ setup(
     ext_modules=[
         _extension("cores._twin", "cores/_twin.c", "TWIN_SOURCE_SHA256"),
         _extension("mrd.wire._wirec", "mrd/wire/_wirec.c", "WIREC_SOURCE_SHA256"),
+        _extension("mrd.log._ringc", "mrd/log/_ringc.c", "RINGC_SOURCE_SHA256"),
     ],
 )

@@ -60,9 +60,10 @@ def open_run_log(log_dir: str | None, cfg, name: str, **mcap_kw):
                 "instead", backend, platform.machine(), SHM_BACKENDS[backend])
             backend = SHM_BACKENDS[backend]
         if backend in SHM_BACKENDS:       # a shared-memory ring drained by a logger process (mrd.log.shmlog)
+            # the ring's producer on the hot path's backend (mrd.log.ringc; docs/backend.md)
             sink = ShmLog(folder, name, config=cfg.as_dict(), run_id=folder.name, backend=backend,
                           ring_kib=cfg["log.shm_ring_kib"], nice=cfg["log.shm_nice"], sched=cfg["log.shm_sched"],
-                          **mcap_kw)
+                          ring_backend=cfg["core.backend"], **mcap_kw)
         else:
             sink = McapLog(folder, name, config=cfg.as_dict(), run_id=folder.name, backend=backend, **mcap_kw)
     except LogError as e:
@@ -141,9 +142,10 @@ def daemon_params(log_name: str, fifo_priority: int) -> list[Param]:
               "the loop"),
         Param("realtime.switch_interval_us", float, 100.0, "us", "sys.setswitchinterval: the longest a thread waking "
               "from recv() waits for the GIL the log writer thread holds", min=5.0, max=5000.0),
-        Param("core.backend", str, "auto", "", "hot path (the core or plant and the frame codec): auto (the "
+        Param("core.backend", str, "auto", "", "hot path (the core or plant, the frame codec and the log ring's producer): auto (the "
               "compiled twins when built, else pure Python, said once on stderr), compiled (an error when not built) or "
-              "python (the reference); the same bits either way (cores/twin.py, mrd/wire/compiled.py, docs/backend.md); "
+              "python (the reference); the same bits either way (cores/twin.py, mrd/wire/compiled.py, mrd/log/ringc.py, "
+              "docs/backend.md); "
               "--backend sets it", choices=("auto", "compiled", "python")),
         *live_params(),
     ]
@@ -167,4 +169,15 @@ def daemon_checks() -> list[Check]:
             return (f"is compiled but the compiled codec ({compiled.MODULE}) is not built ({compiled.IMPORT_ERROR}): "
                     "install gcc and python3-dev and reinstall (make venv), or use auto or python")
         return None
-    return [Check(("log.rotate_minutes",), rotate), Check(("core.backend",), backend)]
+
+    def ring_backend(v, log_backend):
+        from mrd.log import ringc
+        from mrd.log.shmlog import SHM_BACKENDS
+
+        if v == "compiled" and log_backend in SHM_BACKENDS and not ringc.compiled_available():
+            return (f"is compiled but the compiled log ring ({ringc.MODULE}) of log.backend={log_backend} is not "
+                    f"built ({ringc.IMPORT_ERROR}): install gcc and python3-dev and reinstall (make venv), or use "
+                    "auto or python")
+        return None
+    return [Check(("log.rotate_minutes",), rotate), Check(("core.backend",), backend),
+            Check(("core.backend", "log.backend"), ring_backend)]

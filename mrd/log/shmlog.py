@@ -40,8 +40,9 @@ import orjson
 from mrd import logschemas
 from mrd.log.format import MCAP_SUFFIX, LogError, encode_message, json_default, read_attachment_file
 from mrd.log.shmring import (CONSUMED, FAILURES, FLAG_LOSSY, KIND_FRAME, KIND_JSON, KIND_TOPIC, RESUMED,
-                             TEXT_ERROR, TEXT_PATH, WRITTEN, Producer, Ring)
+                             TEXT_ERROR, TEXT_PATH, WRITTEN, Ring)
 from mrd.log.writer import LogStats
+from mrd.log import ringc
 
 __all__ = ["ShmLog", "pack_frame", "unpack_frame", "SHM_BACKENDS"]
 
@@ -110,19 +111,23 @@ class ShmLog:
                  nice: int = 5, sched: str = "normal", config: dict[str, Any] | None = None,
                  metadata: dict[str, Any] | None = None,
                  attachments: Iterable[tuple[str, bytes | str, str]] = (),
-                 attach_files: Iterable[str | os.PathLike] = (), **mcap_kw: Any) -> None:
+                 attach_files: Iterable[str | os.PathLike] = (), ring_backend: str | None = None,
+                 **mcap_kw: Any) -> None:
         """backend: "shm" (the logger writes with the Python `mcap` writer) or "shm-foxglove" (with
         foxglove-sdk's compiled writer). ring_kib: the ring's size (8 MiB: about 5 s of a controller's
         full log). nice: the logger process's niceness (it yields the cores to the loops; the ring holds
         what it has not written yet). sched: "normal", or "idle" for SCHED_IDLE (a waking loop preempts the
-        logger at once; falls back to `nice` where not permitted). The rest is McapLog's (folder, name, config, metadata, attachments,
+        logger at once; falls back to `nice` where not permitted). ring_backend: the ring producer's, python
+        (the reference) or compiled (mrd.log.ringc: the same bytes), None / "auto" for the default
+        (mrd.backend rules; an explicit compiled where it is not built is a mrd.backend.BackendError);
+        `ring_backend` then says which one runs. The rest is McapLog's (folder, name, config, metadata, attachments,
         attach_files, chunk_size, compression, flush_interval_s, overwrite, scenario, run_id,
         retry_interval_s); `queue_size` is the logger's own queue."""
         if backend not in SHM_BACKENDS:
             raise LogError(f"log backend {backend!r} is not a shared-memory backend: use shm or shm-foxglove")
         if "fileobj" in mcap_kw:
             raise LogError("the shared-memory log writes a file by path: give folder and name, not fileobj")
-        self._registry = logschemas.REGISTRY
+        ring_backend = ringc.select(ring_backend, sys.stderr)
         self._folder = Path(folder)
         name = str(name)
         self._paths = [self._folder / (name if name.endswith(MCAP_SUFFIX) else name + MCAP_SUFFIX)]
@@ -137,8 +142,7 @@ class ShmLog:
         except OSError as e:
             raise LogError(f"cannot create the shared-memory log ring ({ring_kib} KiB): {e}; lower log.shm_ring_kib "
                            "or use log.backend=mcap") from None
-        self._prod = Producer(self._ring)
-        self._lossy_limit = self._ring.capacity // 4
+        self._setup_writes(self._ring, ring_backend)
         ours, theirs = socket.socketpair()
         self._sock = ours
         self._conn = Connection(os.dup(ours.fileno()))
@@ -153,14 +157,6 @@ class ShmLog:
         finally:
             theirs.close()
         self._ctl = threading.Lock()
-        self._lock = threading.Lock()
-        self._seq = 0
-        self._tids: dict[str, int] = {}
-        self._dropped = 0
-        self._dropped_lossy = 0
-        self._bad = 0
-        self._put = 0
-        self._closed = False
         self._final: LogStats | None = None
         self._alive_checked = 0.0
         self._dead = False
@@ -172,6 +168,26 @@ class ShmLog:
         if kind != "ok":
             self._stop_process()
             raise LogError(payload)
+
+    def _setup_writes(self, ring: Ring, ring_backend: str) -> None:
+        """The write side's state on `ring` (its producer of `ring_backend`, the counters); tests/test_ringc.py
+        builds it alone, without a logger process."""
+        self._ring = ring
+        self.ring_backend = ring_backend
+        self._prod = ringc.make_producer(ring, ring_backend)
+        self._lossy_limit = ring.capacity // 4
+        self._lock = threading.Lock()
+        self._registry = logschemas.REGISTRY
+        self._seq = 0
+        self._tids: dict[str, int] = {}
+        self._dropped = 0
+        self._dropped_lossy = 0
+        self._bad = 0
+        self._put = 0
+        self._closed = False
+        if ring_backend == "compiled":
+            self._put_frame = self._prod.put_frame
+            self.write = self._write_compiled    # an instance attribute: log.write(...) is that method
 
     # ---------------------------------------------------------------- hot path
 
@@ -212,6 +228,55 @@ class ShmLog:
                     return False
             elif not self._prod.put(tid, kind, 0, log_time_ns, seq, payload):
                 self._dropped += 1
+                return False
+            self._put += 1
+            return True
+
+    def _write_compiled(self, topic: str, msg: Any, log_time_ns: int | None = None, lossy: bool = False) -> bool:
+        """`write` with the compiled ring producer (mrd.log.ringc): a frame is one C call (packed straight
+        into the ring), a dict orjson's bytes and one C call; the same sequence numbers, counters, results
+        and bytes as `write` (tests/test_ringc.py). A frame value the C side does not pack goes through
+        pack_frame, as in `write`."""
+        with self._lock:
+            seq = self._seq
+            self._seq = seq + 1
+            if topic not in self._registry or self._closed:
+                self._reject(topic)
+            if log_time_ns is None:
+                log_time_ns = time.time_ns()
+            tid = self._tids.get(topic)
+            if tid is None:
+                tid = self._define(topic)
+                if tid is None:          # no room even for the topic's definition
+                    if lossy:
+                        self._dropped_lossy += 1
+                    else:
+                        self._dropped += 1
+                    return False
+            if lossy:
+                flags, limit = FLAG_LOSSY, self._lossy_limit
+            else:
+                flags, limit = 0, None
+            ok = None
+            try:
+                if type(msg) is dict:
+                    kind, payload = KIND_JSON, orjson.dumps(msg, default=json_default, option=_OPTS)
+                elif hasattr(msg, "arbitration_id"):
+                    ok = self._put_frame(tid, flags, log_time_ns, seq, msg, limit)
+                    if ok is None:       # a value the C side does not pack: the reference's pack_frame
+                        kind, payload = KIND_FRAME, pack_frame(msg)
+                else:
+                    kind, payload = KIND_JSON, encode_message(msg)
+            except (TypeError, ValueError, orjson.JSONEncodeError):
+                self._bad += 1
+                return False
+            if ok is None:
+                ok = self._prod.put(tid, kind, flags, log_time_ns, seq, payload, limit)
+            if not ok:
+                if lossy:
+                    self._dropped_lossy += 1
+                else:
+                    self._dropped += 1
                 return False
             self._put += 1
             return True

@@ -1,0 +1,530 @@
+/* mrd.log._ringc: the compiled twin of the log's hand-off to its logger process (issue 13).
+ *
+ * The pure-Python code stays the reference: `mrd.log.shmring.Producer.put` (a record into the
+ * shared-memory ring) and `mrd.log.shmlog.pack_frame` (a python-can Message as a binary ring record).
+ * This file repeats them step for step so that the ring holds the same bytes, the producer the same
+ * position and every call returns the same value (tests/test_ringc.py):
+ *   - put: the record head `<IHBBQQ` (payload length, topic id, kind, flags, log time ns, sequence),
+ *     the payload, nothing written in the padding to 8 bytes; the "does it fit" rule
+ *     used + waste + need > min(capacity, limit); a record that does not fit before the end of the ring
+ *     leaves a WRAP head there (or fewer than 24 bytes, which the consumer skips) and starts at 0; the
+ *     head word is stored after the bytes (a release store: the compiler keeps the order too);
+ *   - put_frame: pack_frame's `<dIBBB` head, channel and data packed straight into the ring by the
+ *     same put.
+ * Anything unusual goes to the reference, so that behaviour (results and exceptions) is the
+ * reference's own: put calls the reference Producer.put (bound to the same producer, whose position is
+ * this object's `pos`) for an argument that is not a plain int / bytes in range or a position outside
+ * [0, 2**62]; put_frame returns None (the caller then runs pack_frame and put) for a Message attribute
+ * that is not a plain bool / int / float / str / bytes / bytearray / None in range.
+ * The layout constants come from mrd/log/ringc.py (which checks the Python structs' formats).
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <stdint.h>
+#include <stdio.h>
+#include <string.h>
+
+#define REC_SIZE 24           /* struct "<IHBBQQ" */
+#define FRAME_HEAD 15         /* struct "<dIBBB" */
+#define KIND_WRAP 255
+#define CH_NONE 255
+#define CH_MAX 254
+#define POS_MAX ((int64_t)1 << 62)
+
+enum { F_EXT = 1, F_RX = 2, F_REMOTE = 4, F_ERROR = 8, F_FD = 16, F_BRS = 32, F_ESI = 64, F_CH_INT = 128 };
+
+static PyObject *s_channel, *s_is_extended_id, *s_is_rx, *s_is_remote_frame, *s_is_error_frame, *s_is_fd,
+    *s_bitrate_switch, *s_error_state_indicator, *s_data, *s_timestamp, *s_arbitration_id, *s_dlc;
+
+typedef struct {
+    PyObject_HEAD
+    Py_buffer buf;           /* the ring's mapping (Ring.mm), held while this producer lives */
+    int have_buf;
+    unsigned char *recs;     /* the first record byte (mapping + header size) */
+    int64_t cap;
+    int64_t pos;             /* bytes ever written: the Python producer's `_pos` */
+    uint64_t *head, *tail;   /* the HEAD and TAIL words of the header */
+    int kind_frame;
+    PyObject *slow_put;      /* the reference Producer.put, bound to the Python producer */
+} Prod;
+
+/* ------------------------------------------------------------------------------ little-endian stores */
+
+static inline void st16(unsigned char *p, uint32_t v) { p[0] = (unsigned char)v; p[1] = (unsigned char)(v >> 8); }
+static inline void st32(unsigned char *p, uint32_t v)
+{
+    p[0] = (unsigned char)v; p[1] = (unsigned char)(v >> 8); p[2] = (unsigned char)(v >> 16); p[3] = (unsigned char)(v >> 24);
+}
+static inline void st64(unsigned char *p, uint64_t v) { st32(p, (uint32_t)v); st32(p + 4, (uint32_t)(v >> 32)); }
+
+static inline void write_rec(unsigned char *p, uint32_t n, uint32_t tid, uint32_t kind, uint32_t flags,
+                             uint64_t t_ns, uint64_t seq)
+{
+    st32(p, n);
+    st16(p + 4, tid);
+    p[6] = (unsigned char)kind;
+    p[7] = (unsigned char)flags;
+    st64(p + 8, t_ns);
+    st64(p + 16, seq);
+}
+
+/* ------------------------------------------------------------------------------ the put */
+
+/* Where a record of `n` payload bytes goes: the offset of its head, or -1 when it does not fit (nothing
+ * written). Writes the WRAP head when it wraps and advances *ppos past the skipped end. Producer.put's
+ * arithmetic, in int64 (the caller keeps pos and tail within [0, 2**62], so nothing overflows). */
+static inline int64_t reserve(Prod *self, int64_t n, int has_limit, int64_t limit, int64_t *ppos)
+{
+    int64_t need = REC_SIZE + (n + 7) / 8 * 8;
+    int64_t cap = self->cap;
+    int64_t pos = *ppos;
+    int64_t off = pos % cap;
+    int64_t waste = cap - off < need ? cap - off : 0;
+    int64_t tail = (int64_t)__atomic_load_n(self->tail, __ATOMIC_ACQUIRE);
+    int64_t used = pos - tail;
+    int64_t lim = cap;
+    if (has_limit && limit < cap)
+        lim = limit;
+    if (used + waste + need > lim)
+        return -1;
+    if (waste) {
+        if (waste >= REC_SIZE)
+            write_rec(self->recs + off, 0, 0, KIND_WRAP, 0, 0, 0);
+        pos += waste;
+        off = 0;
+    }
+    *ppos = pos;
+    return off;
+}
+
+static inline void publish(Prod *self, int64_t pos, int64_t n)
+{
+    pos += REC_SIZE + (n + 7) / 8 * 8;
+    self->pos = pos;
+    __atomic_store_n(self->head, (uint64_t)pos, __ATOMIC_RELEASE);   /* after the bytes */
+}
+
+static int tail_ok(Prod *self)
+{
+    uint64_t t = __atomic_load_n(self->tail, __ATOMIC_ACQUIRE);
+    return t <= (uint64_t)POS_MAX && self->pos >= 0 && self->pos <= POS_MAX;
+}
+
+/* a plain int (not bool, not a subclass) within [lo, hi]; 0 when not (no exception left set) */
+static int plain_int(PyObject *o, long long lo, long long hi, long long *out)
+{
+    if (!PyLong_CheckExact(o))
+        return 0;
+    int overflow = 0;
+    long long v = PyLong_AsLongLongAndOverflow(o, &overflow);
+    if (overflow || (v == -1 && PyErr_Occurred())) {
+        PyErr_Clear();
+        return 0;
+    }
+    if (v < lo || v > hi)
+        return 0;
+    *out = v;
+    return 1;
+}
+
+static int plain_u64(PyObject *o, uint64_t *out)
+{
+    if (!PyLong_CheckExact(o))
+        return 0;
+    unsigned long long v = PyLong_AsUnsignedLongLong(o);
+    if (v == (unsigned long long)-1 && PyErr_Occurred()) {
+        PyErr_Clear();
+        return 0;
+    }
+    *out = v;
+    return 1;
+}
+
+/* limit: None (has 0) or a plain int within int64 */
+static int plain_limit(PyObject *o, int *has, int64_t *out)
+{
+    if (o == NULL || o == Py_None) {
+        *has = 0;
+        *out = 0;
+        return 1;
+    }
+    long long v;
+    if (!plain_int(o, LLONG_MIN, LLONG_MAX, &v))
+        return 0;
+    *has = 1;
+    *out = v;
+    return 1;
+}
+
+static PyObject *slow(Prod *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (self->slow_put == NULL) {
+        PyErr_SetString(PyExc_RuntimeError, "_ringc.Producer: set_slow() was not called");
+        return NULL;
+    }
+    return PyObject_Vectorcall(self->slow_put, args, nargs, NULL);
+}
+
+/* put(topic_id, kind, flags, t_ns, seq, payload, limit=None) -> bool: Producer.put */
+static PyObject *Prod_put(Prod *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (nargs != 6 && nargs != 7)
+        return slow(self, args, nargs);          /* the reference's own TypeError */
+    long long tid, kind, flags;
+    uint64_t t_ns, seq;
+    int has_limit;
+    int64_t limit;
+    PyObject *payload = args[5];
+    if (!plain_int(args[0], 0, 0xFFFF, &tid) || !plain_int(args[1], 0, 0xFF, &kind)
+        || !plain_int(args[2], 0, 0xFF, &flags) || !plain_u64(args[3], &t_ns) || !plain_u64(args[4], &seq)
+        || !PyBytes_CheckExact(payload) || PyBytes_GET_SIZE(payload) > 0x7FFFFFFF
+        || !plain_limit(nargs == 7 ? args[6] : NULL, &has_limit, &limit) || !tail_ok(self))
+        return slow(self, args, nargs);
+    int64_t n = PyBytes_GET_SIZE(payload);
+    int64_t pos = self->pos;
+    int64_t off = reserve(self, n, has_limit, limit, &pos);
+    if (off < 0)
+        Py_RETURN_FALSE;
+    unsigned char *p = self->recs + off;
+    write_rec(p, (uint32_t)n, (uint32_t)tid, (uint32_t)kind, (uint32_t)flags, t_ns, seq);
+    memcpy(p + REC_SIZE, PyBytes_AS_STRING(payload), (size_t)n);
+    publish(self, pos, n);
+    Py_RETURN_TRUE;
+}
+
+/* ------------------------------------------------------------------------------ the frame */
+
+/* a plain bool attribute: 1 / 0, or -1 for anything else (also a missing attribute; no exception left) */
+static int get_bool(PyObject *msg, PyObject *name)
+{
+    PyObject *v = PyObject_GetAttr(msg, name);
+    if (v == NULL) {
+        PyErr_Clear();
+        return -1;
+    }
+    int r = v == Py_True ? 1 : (v == Py_False ? 0 : -1);
+    Py_DECREF(v);
+    return r;
+}
+
+typedef struct {
+    PyObject *ch, *data;          /* new references (released by frame_clear) */
+    const char *chb;
+    Py_ssize_t chlen;             /* channel bytes; CH_NONE: no channel */
+    char chint[24];
+    const char *db;
+    Py_ssize_t dlen;
+    double ts;
+    uint32_t aid, dlc, flags;
+} Frame;
+
+static void frame_clear(Frame *f)
+{
+    Py_CLEAR(f->ch);
+    Py_CLEAR(f->data);
+}
+
+/* pack_frame's reading of the Message: 1 when every value is plain (then `f` holds the record), 0 when
+ * pack_frame must do it (no exception left set) */
+static int read_frame(PyObject *msg, Frame *f)
+{
+    int b;
+    uint32_t flags = 0;
+    f->ch = PyObject_GetAttr(msg, s_channel);
+    if (f->ch == NULL)
+        goto fallback;
+    if ((b = get_bool(msg, s_is_extended_id)) < 0) goto fallback;
+    flags |= b ? F_EXT : 0;
+    if ((b = get_bool(msg, s_is_rx)) < 0) goto fallback;
+    flags |= b ? F_RX : 0;
+    if ((b = get_bool(msg, s_is_remote_frame)) < 0) goto fallback;
+    flags |= b ? F_REMOTE : 0;
+    if ((b = get_bool(msg, s_is_error_frame)) < 0) goto fallback;
+    flags |= b ? F_ERROR : 0;
+    if ((b = get_bool(msg, s_is_fd)) < 0) goto fallback;
+    if (b) {
+        flags |= F_FD;
+        if ((b = get_bool(msg, s_bitrate_switch)) < 0) goto fallback;
+        flags |= b ? F_BRS : 0;
+        if ((b = get_bool(msg, s_error_state_indicator)) < 0) goto fallback;
+        flags |= b ? F_ESI : 0;
+    }
+    PyObject *ch = f->ch;
+    if (ch == Py_None) {
+        f->chb = "";
+        f->chlen = CH_NONE;
+    } else if (PyLong_CheckExact(ch)) {          /* str(ch).encode(), not cut */
+        int overflow = 0;
+        long long v = PyLong_AsLongLongAndOverflow(ch, &overflow);
+        if (overflow || (v == -1 && PyErr_Occurred()))
+            goto fallback;
+        flags |= F_CH_INT;
+        f->chlen = snprintf(f->chint, sizeof f->chint, "%lld", v);
+        f->chb = f->chint;
+    } else if (PyUnicode_CheckExact(ch)) {       /* ch.encode()[:254] */
+        Py_ssize_t n;
+        const char *s = PyUnicode_AsUTF8AndSize(ch, &n);
+        if (s == NULL)                           /* a lone surrogate: encode() raises, in pack_frame */
+            goto fallback;
+        f->chb = s;
+        f->chlen = n > CH_MAX ? CH_MAX : n;
+    } else {
+        goto fallback;
+    }
+    f->data = PyObject_GetAttr(msg, s_data);     /* bytes(msg.data) if msg.data else b"" */
+    if (f->data == NULL)
+        goto fallback;
+    if (f->data == Py_None) {
+        f->db = "";
+        f->dlen = 0;
+    } else if (PyByteArray_CheckExact(f->data)) {
+        f->db = PyByteArray_AS_STRING(f->data);
+        f->dlen = PyByteArray_GET_SIZE(f->data);
+    } else if (PyBytes_CheckExact(f->data)) {
+        f->db = PyBytes_AS_STRING(f->data);
+        f->dlen = PyBytes_GET_SIZE(f->data);
+    } else {
+        goto fallback;
+    }
+    if (f->dlen > 0x7FFF0000)
+        goto fallback;
+    PyObject *v = PyObject_GetAttr(msg, s_timestamp);    /* float(msg.timestamp or 0.0) */
+    if (v == NULL)
+        goto fallback;
+    if (v == Py_None) {
+        f->ts = 0.0;
+    } else if (PyFloat_CheckExact(v)) {
+        double x = PyFloat_AS_DOUBLE(v);
+        f->ts = x != 0.0 ? x : 0.0;              /* -0.0 is falsy: 0.0; a NaN is truthy (!= 0.0): itself */
+    } else if (PyLong_CheckExact(v)) {
+        double x = PyLong_AsDouble(v);           /* float(int): int 0 is falsy, 0.0 either way */
+        if (x == -1.0 && PyErr_Occurred()) {
+            Py_DECREF(v);
+            goto fallback;
+        }
+        f->ts = x;
+    } else {
+        Py_DECREF(v);
+        goto fallback;
+    }
+    Py_DECREF(v);
+    long long aid, dlc;
+    v = PyObject_GetAttr(msg, s_arbitration_id);
+    if (v == NULL)
+        goto fallback;
+    b = plain_int(v, 0, 0xFFFFFFFFLL, &aid);
+    Py_DECREF(v);
+    if (!b)
+        goto fallback;
+    v = PyObject_GetAttr(msg, s_dlc);
+    if (v == NULL)
+        goto fallback;
+    b = plain_int(v, 0, 0xFF, &dlc);
+    Py_DECREF(v);
+    if (!b)
+        goto fallback;
+    f->aid = (uint32_t)aid;
+    f->dlc = (uint32_t)dlc;
+    f->flags = flags;
+    return 1;
+fallback:
+    PyErr_Clear();
+    frame_clear(f);
+    return 0;
+}
+
+/* put_frame(topic_id, flags, t_ns, seq, msg, limit=None) -> True / False as
+ * put(topic_id, KIND_FRAME, flags, t_ns, seq, pack_frame(msg), limit), or None when the caller must
+ * do exactly that (a value this code does not pack, an argument put would hand to the reference) */
+static PyObject *Prod_put_frame(Prod *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (nargs != 5 && nargs != 6)
+        Py_RETURN_NONE;
+    long long tid, flags;
+    uint64_t t_ns, seq;
+    int has_limit;
+    int64_t limit;
+    if (!plain_int(args[0], 0, 0xFFFF, &tid) || !plain_int(args[1], 0, 0xFF, &flags)
+        || !plain_u64(args[2], &t_ns) || !plain_u64(args[3], &seq)
+        || !plain_limit(nargs == 6 ? args[5] : NULL, &has_limit, &limit) || !tail_ok(self))
+        Py_RETURN_NONE;
+    Frame f = {0};
+    if (!read_frame(args[4], &f))
+        Py_RETURN_NONE;
+    Py_ssize_t chn = f.chlen == CH_NONE ? 0 : f.chlen;
+    int64_t n = FRAME_HEAD + chn + f.dlen;
+    int64_t pos = self->pos;
+    int64_t off = reserve(self, n, has_limit, limit, &pos);
+    if (off < 0) {
+        frame_clear(&f);
+        Py_RETURN_FALSE;
+    }
+    unsigned char *p = self->recs + off;
+    write_rec(p, (uint32_t)n, (uint32_t)tid, (uint32_t)self->kind_frame, (uint32_t)flags, t_ns, seq);
+    p += REC_SIZE;
+    PyFloat_Pack8(f.ts, (char *)p, 1);           /* struct's "<d" */
+    st32(p + 8, f.aid);
+    p[12] = (unsigned char)f.dlc;
+    p[13] = (unsigned char)f.flags;
+    p[14] = (unsigned char)f.chlen;
+    memcpy(p + FRAME_HEAD, f.chb, (size_t)chn);
+    memcpy(p + FRAME_HEAD + chn, f.db, (size_t)f.dlen);
+    frame_clear(&f);
+    publish(self, pos, n);
+    Py_RETURN_TRUE;
+}
+
+/* ------------------------------------------------------------------------------ the type */
+
+static int Prod_init(Prod *self, PyObject *args, PyObject *kw)
+{
+    static char *names[] = {"mapping", "capacity", "header_size", "head_off", "tail_off", "kind_frame", NULL};
+    PyObject *mapping;
+    long long cap, header, head_off, tail_off;
+    int kind_frame;
+    if (!PyArg_ParseTupleAndKeywords(args, kw, "OLLLLi", names, &mapping, &cap, &header, &head_off, &tail_off,
+                                     &kind_frame))
+        return -1;
+    if (self->have_buf) {
+        PyErr_SetString(PyExc_RuntimeError, "_ringc.Producer is initialised once");
+        return -1;
+    }
+    if (PyObject_GetBuffer(mapping, &self->buf, PyBUF_WRITABLE) < 0)
+        return -1;
+    self->have_buf = 1;
+    if (cap <= 0 || header < 0 || header + cap > self->buf.len || head_off < 0 || tail_off < 0
+        || head_off % 8 || tail_off % 8 || head_off + 8 > header || tail_off + 8 > header
+        || ((uintptr_t)self->buf.buf) % 8 || kind_frame < 0 || kind_frame > 255) {
+        PyErr_SetString(PyExc_ValueError, "_ringc.Producer: the mapping does not hold this ring layout");
+        return -1;
+    }
+    unsigned char *base = (unsigned char *)self->buf.buf;
+    self->recs = base + header;
+    self->cap = cap;
+    self->head = (uint64_t *)(base + head_off);
+    self->tail = (uint64_t *)(base + tail_off);
+    self->kind_frame = kind_frame;
+    uint64_t h = __atomic_load_n(self->head, __ATOMIC_ACQUIRE);
+    if (h > (uint64_t)POS_MAX) {
+        PyErr_SetString(PyExc_ValueError, "_ringc.Producer: the ring's head is beyond 2**62");
+        return -1;
+    }
+    self->pos = (int64_t)h;
+    return 0;
+}
+
+static PyObject *Prod_set_slow(Prod *self, PyObject *fn)
+{
+    Py_INCREF(fn);
+    Py_XSETREF(self->slow_put, fn);
+    Py_RETURN_NONE;
+}
+
+static PyObject *Prod_get_pos(Prod *self, void *closure)
+{
+    return PyLong_FromLongLong(self->pos);
+}
+
+static int Prod_set_pos(Prod *self, PyObject *v, void *closure)
+{
+    if (v == NULL) {
+        PyErr_SetString(PyExc_AttributeError, "pos cannot be deleted");
+        return -1;
+    }
+    long long p = PyLong_AsLongLong(v);
+    if (p == -1 && PyErr_Occurred())
+        return -1;
+    self->pos = p;
+    return 0;
+}
+
+static int Prod_traverse(Prod *self, visitproc visit, void *arg)
+{
+    Py_VISIT(self->slow_put);
+    return 0;
+}
+
+static int Prod_clear(Prod *self)
+{
+    Py_CLEAR(self->slow_put);
+    return 0;
+}
+
+static void Prod_dealloc(Prod *self)
+{
+    PyObject_GC_UnTrack(self);
+    Prod_clear(self);
+    if (self->have_buf) {
+        PyBuffer_Release(&self->buf);
+        self->have_buf = 0;
+    }
+    Py_TYPE(self)->tp_free((PyObject *)self);
+}
+
+static PyMethodDef Prod_methods[] = {
+    {"put", (PyCFunction)(void (*)(void))Prod_put, METH_FASTCALL,
+     "put(topic_id, kind, flags, t_ns, seq, payload, limit=None) -> bool: mrd.log.shmring.Producer.put"},
+    {"put_frame", (PyCFunction)(void (*)(void))Prod_put_frame, METH_FASTCALL,
+     "put_frame(topic_id, flags, t_ns, seq, msg, limit=None) -> bool, or None: pack_frame(msg) and put it "
+     "yourself"},
+    {"set_slow", (PyCFunction)Prod_set_slow, METH_O, "set_slow(put): the reference put for unusual arguments"},
+    {NULL},
+};
+
+static PyGetSetDef Prod_getset[] = {
+    {"pos", (getter)Prod_get_pos, (setter)Prod_set_pos, "bytes ever written (the producer's _pos)", NULL},
+    {NULL},
+};
+
+static PyTypeObject ProdType = {
+    PyVarObject_HEAD_INIT(NULL, 0)
+    .tp_name = "mrd.log._ringc.Producer",
+    .tp_basicsize = sizeof(Prod),
+    .tp_flags = Py_TPFLAGS_DEFAULT | Py_TPFLAGS_HAVE_GC,
+    .tp_doc = "the writing end of an mrd.log.shmring ring (mrd/log/ringc.py wraps it)",
+    .tp_new = PyType_GenericNew,
+    .tp_init = (initproc)Prod_init,
+    .tp_dealloc = (destructor)Prod_dealloc,
+    .tp_traverse = (traverseproc)Prod_traverse,
+    .tp_clear = (inquiry)Prod_clear,
+    .tp_methods = Prod_methods,
+    .tp_getset = Prod_getset,
+};
+
+static struct PyModuleDef moduledef = {
+    PyModuleDef_HEAD_INIT, "_ringc", "the compiled twin of the log ring's producer (mrd/log/ringc.py)", -1, NULL,
+};
+
+PyMODINIT_FUNC PyInit__ringc(void)
+{
+    if (PyType_Ready(&ProdType) < 0)
+        return NULL;
+#define INTERN(var, s) if ((var = PyUnicode_InternFromString(s)) == NULL) return NULL
+    INTERN(s_channel, "channel");
+    INTERN(s_is_extended_id, "is_extended_id");
+    INTERN(s_is_rx, "is_rx");
+    INTERN(s_is_remote_frame, "is_remote_frame");
+    INTERN(s_is_error_frame, "is_error_frame");
+    INTERN(s_is_fd, "is_fd");
+    INTERN(s_bitrate_switch, "bitrate_switch");
+    INTERN(s_error_state_indicator, "error_state_indicator");
+    INTERN(s_data, "data");
+    INTERN(s_timestamp, "timestamp");
+    INTERN(s_arbitration_id, "arbitration_id");
+    INTERN(s_dlc, "dlc");
+#undef INTERN
+    PyObject *m = PyModule_Create(&moduledef);
+    if (m == NULL)
+        return NULL;
+    Py_INCREF(&ProdType);
+    PyModule_AddObject(m, "Producer", (PyObject *)&ProdType);
+    PyModule_AddIntConstant(m, "REC_SIZE", REC_SIZE);
+    PyModule_AddIntConstant(m, "FRAME_HEAD", FRAME_HEAD);
+    PyModule_AddIntConstant(m, "KIND_WRAP", KIND_WRAP);
+#ifdef RINGC_SOURCE_SHA256
+    PyModule_AddStringConstant(m, "SOURCE_SHA256", RINGC_SOURCE_SHA256);
+#else
+    PyModule_AddStringConstant(m, "SOURCE_SHA256", "");
+#endif
+    return m;
+}
