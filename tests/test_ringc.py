@@ -90,15 +90,33 @@ OPS = st.lists(st.one_of(
     st.tuples(st.just("odd"), ODD_PUT),
     st.tuples(st.just("ref"), PLAIN_PUT),                         # the reference put on the compiled producer
     st.tuples(st.just("take"), st.integers(1, 2000)),
+    st.tuples(st.just("exact"), st.tuples(st.integers(0, 2), st.sampled_from([-8, -1, 0, 1, 8]))),
 ), max_size=60)
 
 
+def _exact_fit(ring: Ring, prod: Producer, mode: int, delta: int) -> tuple:
+    """put arguments whose record fills the room exactly (give or take `delta` bytes): up to the end of the
+    ring or the capacity (mode 0), up to a limit (1), or all that is left after a wrap (2): the rule's edges."""
+    cap, pos = ring.capacity, prod._pos
+    used, room = pos - ring.get(TAIL), cap - pos % cap
+    limit = None
+    if mode == 0:
+        target = min(room, cap - used)
+    elif mode == 1:
+        target, limit = room, used + room
+    else:
+        target = cap - used - room
+    return (1, 0, 0, 2, 3, b"e" * max(0, target - 24 + delta), limit)
+
+
+STARTS = st.one_of(st.integers(0, 5000).map(lambda k: 8 * k), st.integers(0, 2**37).map(lambda k: 8 * k),
+                   st.integers(2**59 - 10**5, 2**59).map(lambda k: 8 * k), st.integers(0, 5000))
+
+
 @HYP
-@given(cap=CAPS, start=st.one_of(st.integers(0, 5000), st.integers(0, 2**40), st.integers(2**62 - 10**6, 2**62)),
-       used=st.integers(0, 400), ops=OPS)
-def test_put_sequences_leave_the_same_ring(cap, start, used, ops):
-    used = min(used, start)
-    ra, rb = _ring(cap, start, used), _ring(cap, start, used)
+@given(cap=CAPS, start=STARTS, ops=OPS)
+def test_put_sequences_leave_the_same_ring(cap, start, ops):
+    ra, rb = _ring(cap, start), _ring(cap, start)
     pa, pb = Producer(ra), ringc.CompiledProducer(rb)
     ca, cb = Consumer(ra), Consumer(rb)
     try:
@@ -106,6 +124,9 @@ def test_put_sequences_leave_the_same_ring(cap, start, used, ops):
         for op, arg in ops:
             if op == "take":
                 assert ca.take(arg) == cb.take(arg)
+            elif op == "exact":
+                args = _exact_fit(ra, pa, *arg)
+                assert _outcome(pa.put, *args) == _outcome(pb.put, *args)
             elif op == "ref":
                 assert _outcome(pa.put, *arg) == _outcome(Producer.put, pb, *arg)
             elif op == "put6":
@@ -115,6 +136,28 @@ def test_put_sequences_leave_the_same_ring(cap, start, used, ops):
             _same(ra, rb, pa, pb)
         assert ca.take(1 << 30) == cb.take(1 << 30)
         _same(ra, rb, pa, pb)
+    finally:
+        ra.close()
+        rb.close()
+
+
+@settings(max_examples=60, deadline=None)
+@given(cap=CAPS, start=st.integers(0, 3000), used=st.integers(-3000, 3000), ops=OPS)
+def test_a_tail_word_out_of_place_is_the_references_answer_too(cap, start, used, ops):
+    """A consumer that wrote nonsense (TAIL beyond HEAD, or records taken from garbage): the C side
+    never writes outside the ring; it hands such a put to the reference, which answers or raises."""
+    used = min(used, start)
+    ra, rb = _ring(cap, start, used), _ring(cap, start, used)
+    pa, pb = Producer(ra), ringc.CompiledProducer(rb)
+    try:
+        for op, arg in ops:
+            if op == "take":
+                assert _outcome(Consumer(ra).take, arg) == _outcome(Consumer(rb).take, arg)
+            elif op == "exact":
+                continue
+            else:
+                assert _outcome(pa.put, *arg) == _outcome(pb.put, *arg)
+            _same(ra, rb, pa, pb)
     finally:
         ra.close()
         rb.close()

@@ -14,7 +14,7 @@
  * Anything unusual goes to the reference, so that behaviour (results and exceptions) is the
  * reference's own: put calls the reference Producer.put (bound to the same producer, whose position is
  * this object's `pos`) for an argument that is not a plain int / bytes in range or a position outside
- * [0, 2**62]; put_frame returns None (the caller then runs pack_frame and put) for a Message attribute
+ * [0, 2**62] or a TAIL word beyond it (the reference raises there); put_frame returns None (the caller then runs pack_frame and put) for a Message attribute
  * that is not a plain bool / int / float / str / bytes / bytearray / None in range.
  * The layout constants come from mrd/log/ringc.py (which checks the Python structs' formats).
  */
@@ -73,14 +73,13 @@ static inline void write_rec(unsigned char *p, uint32_t n, uint32_t tid, uint32_
 /* Where a record of `n` payload bytes goes: the offset of its head, or -1 when it does not fit (nothing
  * written). Writes the WRAP head when it wraps and advances *ppos past the skipped end. Producer.put's
  * arithmetic, in int64 (the caller keeps pos and tail within [0, 2**62], so nothing overflows). */
-static inline int64_t reserve(Prod *self, int64_t n, int has_limit, int64_t limit, int64_t *ppos)
+static inline int64_t reserve(Prod *self, int64_t n, int has_limit, int64_t limit, int64_t tail, int64_t *ppos)
 {
     int64_t need = REC_SIZE + (n + 7) / 8 * 8;
     int64_t cap = self->cap;
     int64_t pos = *ppos;
     int64_t off = pos % cap;
     int64_t waste = cap - off < need ? cap - off : 0;
-    int64_t tail = (int64_t)__atomic_load_n(self->tail, __ATOMIC_ACQUIRE);
     int64_t used = pos - tail;
     int64_t lim = cap;
     if (has_limit && limit < cap)
@@ -104,10 +103,16 @@ static inline void publish(Prod *self, int64_t pos, int64_t n)
     __atomic_store_n(self->head, (uint64_t)pos, __ATOMIC_RELEASE);   /* after the bytes */
 }
 
-static int tail_ok(Prod *self)
+/* The consumer's TAIL word, read once, when it is within [0, pos] and pos within [0, 2**62]: then every
+ * byte reserve() lets through lies inside the ring (0 <= used: a wrapped record needs at most the capacity).
+ * Otherwise (a consumer that wrote nonsense) 0: the reference runs, and raises where its slices do. */
+static int tail_ok(Prod *self, int64_t *tail)
 {
     uint64_t t = __atomic_load_n(self->tail, __ATOMIC_ACQUIRE);
-    return t <= (uint64_t)POS_MAX && self->pos >= 0 && self->pos <= POS_MAX;
+    if (self->pos < 0 || self->pos > POS_MAX || t > (uint64_t)self->pos)
+        return 0;
+    *tail = (int64_t)t;
+    return 1;
 }
 
 /* a plain int (not bool, not a subclass) within [lo, hi]; 0 when not (no exception left set) */
@@ -173,16 +178,16 @@ static PyObject *Prod_put(Prod *self, PyObject *const *args, Py_ssize_t nargs)
     long long tid, kind, flags;
     uint64_t t_ns, seq;
     int has_limit;
-    int64_t limit;
+    int64_t limit, tail;
     PyObject *payload = args[5];
     if (!plain_int(args[0], 0, 0xFFFF, &tid) || !plain_int(args[1], 0, 0xFF, &kind)
         || !plain_int(args[2], 0, 0xFF, &flags) || !plain_u64(args[3], &t_ns) || !plain_u64(args[4], &seq)
         || !PyBytes_CheckExact(payload) || PyBytes_GET_SIZE(payload) > 0x7FFFFFFF
-        || !plain_limit(nargs == 7 ? args[6] : NULL, &has_limit, &limit) || !tail_ok(self))
+        || !plain_limit(nargs == 7 ? args[6] : NULL, &has_limit, &limit) || !tail_ok(self, &tail))
         return slow(self, args, nargs);
     int64_t n = PyBytes_GET_SIZE(payload);
     int64_t pos = self->pos;
-    int64_t off = reserve(self, n, has_limit, limit, &pos);
+    int64_t off = reserve(self, n, has_limit, limit, tail, &pos);
     if (off < 0)
         Py_RETURN_FALSE;
     unsigned char *p = self->recs + off;
@@ -343,10 +348,10 @@ static PyObject *Prod_put_frame(Prod *self, PyObject *const *args, Py_ssize_t na
     long long tid, flags;
     uint64_t t_ns, seq;
     int has_limit;
-    int64_t limit;
+    int64_t limit, tail;
     if (!plain_int(args[0], 0, 0xFFFF, &tid) || !plain_int(args[1], 0, 0xFF, &flags)
         || !plain_u64(args[2], &t_ns) || !plain_u64(args[3], &seq)
-        || !plain_limit(nargs == 6 ? args[5] : NULL, &has_limit, &limit) || !tail_ok(self))
+        || !plain_limit(nargs == 6 ? args[5] : NULL, &has_limit, &limit) || !tail_ok(self, &tail))
         Py_RETURN_NONE;
     Frame f = {0};
     if (!read_frame(args[4], &f))
@@ -354,7 +359,7 @@ static PyObject *Prod_put_frame(Prod *self, PyObject *const *args, Py_ssize_t na
     Py_ssize_t chn = f.chlen == CH_NONE ? 0 : f.chlen;
     int64_t n = FRAME_HEAD + chn + f.dlen;
     int64_t pos = self->pos;
-    int64_t off = reserve(self, n, has_limit, limit, &pos);
+    int64_t off = reserve(self, n, has_limit, limit, tail, &pos);
     if (off < 0) {
         frame_clear(&f);
         Py_RETURN_FALSE;
