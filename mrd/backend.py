@@ -2,9 +2,10 @@
 
 Two backends give the same results bit for bit: `python`, the pure-Python reference, and `compiled`, the C
 extensions built by setup.py (optional: without a compiler the package installs without them). Each
-extension registers here when its loader runs: `cores._twin` (cores/twin.py: controller core, plant) and
-`mrd.wire._wirec` (mrd/wire/compiled.py: the codec's check and pack). This module is in the library floor
-so that both can use it (mrd/ does not import cores/).
+extension registers here when its loader runs: `cores._twin` (cores/twin.py: controller core, plant),
+`mrd.wire._wirec` (mrd/wire/compiled.py: the codec's check and pack) and `mrd.log._ringc` (mrd/log/ringc.py:
+the log ring's producer). This module is in the library floor
+so that all can use it (mrd/ does not import cores/).
 
 `select(requested, stderr)` turns a `--backend` value (or None / "auto": the default) into the backend used:
 `compiled` when every registered extension is built, else `python`, saying so once per process on `stderr`

@@ -54,7 +54,9 @@ def test_every_declared_dependency_is_pinned_with_a_hash():
 def test_missing_venv_module_is_one_line_naming_the_package(tmp_path):
     (tmp_path / "cores").mkdir()
     (tmp_path / "mrd" / "wire").mkdir(parents=True)
-    for f in ("Makefile", "pyproject.toml", "requirements.lock", "setup.py", "cores/_twin.c", "mrd/wire/_wirec.c"):
+    (tmp_path / "mrd" / "log").mkdir(parents=True)
+    for f in ("Makefile", "pyproject.toml", "requirements.lock", "setup.py", "cores/_twin.c", "mrd/wire/_wirec.c",
+              "mrd/log/_ringc.c"):
         shutil.copy(ROOT / f, tmp_path / f)
     fake = tmp_path / "python3-without-venv"
     fake.write_text(f"#!/bin/sh\nif [ \"$1\" = -m ] && [ \"$2\" = venv ]; then\n"

@@ -20,6 +20,10 @@ Same interface and contract as `McapLog` (`write`, `stats`, `dropped`, `failing`
   the file properly; when the logger dies, `failing` turns true and writes are dropped and counted.
 - `stats().files` lists the files this side asked for (start and rotations); files the logger opens
   to resume after a write failure appear as `path` while they are written.
+
+The ring's producer has a compiled twin (`ring_backend`, mrd.log.ringc, docs/backend.md): on it `write` is
+`_write_compiled`, the same steps with a frame packed and put in one C call and a dict's orjson bytes put
+in one; the Python `write`, `pack_frame` and `Producer.put` stay the reference (tests/test_ringc.py).
 """
 
 from __future__ import annotations
