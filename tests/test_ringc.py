@@ -253,7 +253,7 @@ class NotAMessage:
 
 
 def _put_frame_like_write(prod, tid, flags, t, seq, msg, limit):
-    """What ShmLog._write_compiled does with a frame: put_frame, or pack_frame + put when it returns None."""
+    """What the compiled ShmLog.write does with a frame: put_frame, or pack_frame + put when it returns None."""
     r = prod.put_frame(tid, flags, t, seq, msg, limit)
     if r is None:
         return prod.put(tid, KIND_FRAME, flags, t, seq, pack_frame(msg), limit), True
@@ -337,7 +337,20 @@ WRITES = st.lists(st.one_of(
                                                    st.just(3.5)),
               st.one_of(U64, st.just(-1)), st.booleans()),
     st.tuples(st.just("take"), st.integers(1, 3000), st.none(), st.none(), st.none()),
+    # the same write spelled with keywords, on the reference write of the compiled log, or an odd lossy
+    st.tuples(st.sampled_from(["kw", "ref", "lossy"]), TOPICS, st.one_of(messages().map(lambda mp: mp[0]), DICTS),
+              st.one_of(U64, st.none()), st.sampled_from([False, True, 1, 0, None, "yes"])),
 ), max_size=40)
+
+
+def _call(log, op, topic, msg, t, lossy, ref_of_compiled=False):
+    write = ShmLog.write.__get__(log) if ref_of_compiled else log.write
+    t = 10**18 if t is None else t                    # time.time_ns() would differ between the two logs
+    if op == "kw":
+        return _outcome(lambda: write(topic, msg, lossy=bool(lossy), log_time_ns=t))
+    if op == "lossy":
+        return _outcome(lambda: write(topic, msg, t, lossy))
+    return _outcome(write, topic, msg, t, bool(lossy))
 
 
 @HYP
@@ -345,13 +358,15 @@ WRITES = st.lists(st.one_of(
 def test_shmlog_write_sequences_are_the_same_on_both_paths(cap, ops):
     ra, rb = _ring(cap), _ring(cap)
     la, lb = _writer(ra, "python"), _writer(rb, "compiled")
-    assert lb.write.__func__ is ShmLog._write_compiled and la.write.__func__ is ShmLog.write
+    assert lb.write == lb._writer.write and la.write.__func__ is ShmLog.write
     try:
         for op, topic, msg, t, lossy in ops:
             if op == "take":
                 assert Consumer(ra).take(topic) == Consumer(rb).take(topic)
-            else:
+            elif op == "write":
                 assert _outcome(la.write, topic, msg, t, lossy) == _outcome(lb.write, topic, msg, t, lossy), msg
+            else:
+                assert _call(la, op, topic, msg, t, lossy) == _call(lb, op, topic, msg, t, lossy, op == "ref"), msg
             assert _state(la) == _state(lb)
             assert ra.mm[:] == rb.mm[:]
         assert Consumer(ra).take(1 << 30) == Consumer(rb).take(1 << 30)
@@ -361,6 +376,35 @@ def test_shmlog_write_sequences_are_the_same_on_both_paths(cap, ops):
     finally:
         ra.close()
         rb.close()
+
+
+def test_the_compiled_write_takes_the_calls_the_reference_takes():
+    ra, rb = _ring(4096), _ring(4096)
+    la, lb = _writer(ra, "python"), _writer(rb, "compiled")
+    ev = {"level": "info", "kind": "k", "code": "c", "message": "m"}
+    calls = [((), {}), (("/events",), {}), (("/events", ev, 1, False, 5), {}), (("/events", ev, 1, True), {"lossy": True}),
+             (("/events", ev), {"log_time_ns": 3}), (("/events",), {"msg": ev, "log_time_ns": 4}),
+             ((), {"topic": "/events", "msg": ev, "log_time_ns": 5, "lossy": True}), (("/events", ev, 6), {"nope": 1}),
+             (("/events", ev, 7), {"lossy": []}), (("/events", ev, 8), {"lossy": [1]}), ((["list"], ev, 9), {}),
+             (("/events", ev, 10), {"lossy": True})]
+    for args, kw in calls:
+        assert _outcome(lambda: la.write(*args, **kw)) == _outcome(lambda: lb.write(*args, **kw)), (args, kw)
+        assert _state(la) == _state(lb) and ra.mm[:] == rb.mm[:]
+    la._lock.acquire()                     # the lock is the log's own: a write waits for it on both paths
+    lb._lock.acquire()
+    import threading
+    done = []
+    th = threading.Thread(target=lambda: done.append(lb.write("/events", ev, 11)))
+    th.start()
+    th.join(0.2)
+    assert not done
+    lb._lock.release()
+    th.join(10)
+    la._lock.release()
+    assert done == [True] and la.write("/events", ev, 11)
+    assert _state(la) == _state(lb) and ra.mm[:] == rb.mm[:]
+    ra.close()
+    rb.close()
 
 
 def test_shmlog_counts_the_same_drops_when_the_ring_is_full():

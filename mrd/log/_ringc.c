@@ -496,13 +496,343 @@ static PyTypeObject ProdType = {
     .tp_getset = Prod_getset,
 };
 
+/* ------------------------------------------------------------------------------ ShmLog.write */
+
+/* Writer(log, producer, dumps, default, option, pack_frame, encode_message, time, slow_write,
+ *        kind_json, kind_frame, flag_lossy): ShmLog.write in one call. Its state is the ShmLog's own
+ * instance dict (_seq, _tids, _dropped, _dropped_lossy, _bad, _put, _closed, _lock, _registry,
+ * _lossy_limit), read and written in the order ShmLog.write does, so the reference write called on the same
+ * log continues exactly where this one left off; the topic definition and the rejection are the log's own
+ * methods (_define, _reject); the put is the compiled producer's. A call whose arguments are not the plain
+ * (topic, msg[, log_time_ns[, lossy]]) with a bool `lossy` goes to the reference write (`slow_write`). */
+
+static PyObject *s__lock, *s__seq, *s__registry, *s__closed, *s__tids, *s__dropped, *s__dropped_lossy, *s__bad,
+    *s__put, *s__lossy_limit, *s__reject, *s__define, *s_acquire, *s_release, *s_lossy, *s_log_time_ns, *s_time_ns,
+    *ONE, *DUMPS_KW;
+
+typedef struct {
+    PyObject_HEAD
+    PyObject *log, *d;              /* the ShmLog and its instance dict */
+    Prod *prod;
+    PyObject *dumps, *dflt, *option, *pack_frame, *encode_message, *time_ns, *slow_write;   /* time_ns: the module */
+    PyObject *kind_json, *kind_frame, *flag_lossy, *zero;
+} Writer;
+
+/* d[name] (borrowed), AttributeError when absent (as self.name would say) */
+static PyObject *dget(Writer *w, PyObject *name)
+{
+    PyObject *v = PyDict_GetItemWithError(w->d, name);
+    if (v == NULL && !PyErr_Occurred())
+        PyErr_Format(PyExc_AttributeError, "'ShmLog' object has no attribute '%U'", name);
+    return v;
+}
+
+/* self.name += 1 */
+static int incr(Writer *w, PyObject *name)
+{
+    PyObject *v = dget(w, name);
+    if (v == NULL)
+        return -1;
+    PyObject *n = PyNumber_Add(v, ONE);
+    if (n == NULL)
+        return -1;
+    int r = PyDict_SetItem(w->d, name, n);
+    Py_DECREF(n);
+    return r;
+}
+
+/* the dropped counter of a put that did not go in; False */
+static PyObject *dropped(Writer *w, int lossy)
+{
+    if (incr(w, lossy ? s__dropped_lossy : s__dropped) < 0)
+        return NULL;
+    Py_RETURN_FALSE;
+}
+
+/* the body of `with self._lock:` */
+static PyObject *write_locked(Writer *w, PyObject *topic, PyObject *msg, PyObject *t_arg, int lossy)
+{
+    PyObject *seq = NULL, *t = NULL, *tid = NULL, *payload = NULL, *kind = NULL, *ok = NULL, *ret = NULL;
+    seq = dget(w, s__seq);                                   /* seq = self._seq; self._seq = seq + 1 */
+    if (seq == NULL)
+        return NULL;
+    Py_INCREF(seq);
+    PyObject *next = PyNumber_Add(seq, ONE);
+    if (next == NULL || PyDict_SetItem(w->d, s__seq, next) < 0) {
+        Py_XDECREF(next);
+        goto done;
+    }
+    Py_DECREF(next);
+    PyObject *reg = dget(w, s__registry);                    /* topic not in self._registry or self._closed */
+    if (reg == NULL)
+        goto done;
+    int bad_topic = PySequence_Contains(reg, topic);
+    if (bad_topic < 0)
+        goto done;
+    bad_topic = !bad_topic;
+    if (!bad_topic) {
+        PyObject *closed = dget(w, s__closed);
+        if (closed == NULL || (bad_topic = PyObject_IsTrue(closed)) < 0)
+            goto done;
+    }
+    if (bad_topic) {
+        PyObject *r = PyObject_CallMethodOneArg(w->log, s__reject, topic);
+        if (r == NULL)
+            goto done;
+        Py_DECREF(r);
+    }
+    if (t_arg == Py_None) {                                  /* log_time_ns = time.time_ns() */
+        t = PyObject_CallMethodNoArgs(w->time_ns, s_time_ns);
+        if (t == NULL)
+            goto done;
+    } else {
+        Py_INCREF(t_arg);
+        t = t_arg;
+    }
+    PyObject *tids = dget(w, s__tids);                       /* tid = self._tids.get(topic) */
+    if (tids == NULL)
+        goto done;
+    if (PyDict_CheckExact(tids)) {
+        tid = PyDict_GetItemWithError(tids, topic);
+        if (tid == NULL && PyErr_Occurred())
+            goto done;
+        Py_XINCREF(tid);
+        if (tid == Py_None) {
+            Py_CLEAR(tid);
+        }
+    } else {
+        tid = PyObject_CallMethod(tids, "get", "O", topic);
+        if (tid == NULL)
+            goto done;
+        if (tid == Py_None)
+            Py_CLEAR(tid);
+    }
+    if (tid == NULL) {
+        tid = PyObject_CallMethodOneArg(w->log, s__define, topic);
+        if (tid == NULL)
+            goto done;
+        if (tid == Py_None) {                                 /* no room even for the topic's definition */
+            ret = dropped(w, lossy);
+            goto done;
+        }
+    }
+    PyObject *flags = lossy ? w->flag_lossy : w->zero;
+    PyObject *limit = NULL;
+    if (lossy && (limit = dget(w, s__lossy_limit)) == NULL)
+        goto done;
+    Py_ssize_t nput = lossy ? 7 : 6;
+    if (PyDict_CheckExact(msg)) {                             /* try: ... */
+        PyObject *a[3] = {msg, w->dflt, w->option};
+        payload = PyObject_Vectorcall(w->dumps, a, 1, DUMPS_KW);
+        kind = w->kind_json;
+    } else {
+        PyObject *aid = PyObject_GetAttr(msg, s_arbitration_id);   /* hasattr(msg, "arbitration_id") */
+        if (aid == NULL && PyErr_ExceptionMatches(PyExc_AttributeError)) {
+            PyErr_Clear();
+            payload = PyObject_CallOneArg(w->encode_message, msg);
+            kind = w->kind_json;
+        } else if (aid != NULL) {
+            Py_DECREF(aid);
+            PyObject *fa[6] = {tid, flags, t, seq, msg, limit};
+            ok = Prod_put_frame(w->prod, fa, lossy ? 6 : 5);
+            if (ok == NULL)
+                goto done;
+            if (ok == Py_None) {                              /* not packed in C: the reference's pack_frame */
+                Py_CLEAR(ok);
+                payload = PyObject_CallOneArg(w->pack_frame, msg);
+                kind = w->kind_frame;
+            }
+        }
+    }
+    if (ok == NULL && payload == NULL) {                     /* except (TypeError, ValueError, JSONEncodeError) */
+        if (PyErr_ExceptionMatches(PyExc_TypeError) || PyErr_ExceptionMatches(PyExc_ValueError)) {
+            PyErr_Clear();
+            if (incr(w, s__bad) == 0) {
+                Py_INCREF(Py_False);
+                ret = Py_False;
+            }
+        }
+        goto done;
+    }
+    if (ok == NULL) {
+        PyObject *pa[7] = {tid, kind, flags, t, seq, payload, limit};
+        ok = Prod_put(w->prod, pa, nput);
+        if (ok == NULL)
+            goto done;
+    }
+    int went = PyObject_IsTrue(ok);
+    if (went < 0)
+        goto done;
+    if (!went) {
+        ret = dropped(w, lossy);
+        goto done;
+    }
+    if (incr(w, s__put) == 0) {
+        Py_INCREF(Py_True);
+        ret = Py_True;
+    }
+done:
+    Py_XDECREF(seq);
+    Py_XDECREF(t);
+    Py_XDECREF(tid);
+    Py_XDECREF(payload);
+    Py_XDECREF(ok);
+    return ret;
+}
+
+/* write(topic, msg, log_time_ns=None, lossy=False) -> bool: ShmLog.write */
+static PyObject *Writer_write(Writer *w, PyObject *const *args, size_t nargsf, PyObject *kwnames)
+{
+    Py_ssize_t nargs = PyVectorcall_NARGS(nargsf);
+    PyObject *t = Py_None, *lossy = Py_False;
+    if (nargs < 2 || nargs > 4)
+        goto slow;
+    if (nargs >= 3)
+        t = args[2];
+    if (nargs == 4)
+        lossy = args[3];
+    if (kwnames != NULL) {
+        Py_ssize_t nk = PyTuple_GET_SIZE(kwnames);
+        for (Py_ssize_t i = 0; i < nk; i++) {
+            PyObject *k = PyTuple_GET_ITEM(kwnames, i);
+            if (k == s_lossy && nargs < 4)
+                lossy = args[nargs + i];
+            else if (k == s_log_time_ns && nargs < 3)
+                t = args[nargs + i];
+            else
+                goto slow;                                    /* any other spelling: the reference's answer */
+        }
+    }
+    if (lossy != Py_True && lossy != Py_False)
+        goto slow;
+    PyObject *lock = dget(w, s__lock);
+    if (lock == NULL)
+        return NULL;
+    Py_INCREF(lock);
+    PyObject *r = PyObject_CallMethodNoArgs(lock, s_acquire);
+    if (r == NULL) {
+        Py_DECREF(lock);
+        return NULL;
+    }
+    Py_DECREF(r);
+    PyObject *ret = write_locked(w, args[0], args[1], t, lossy == Py_True);
+    PyObject *et, *ev, *tb;
+    PyErr_Fetch(&et, &ev, &tb);
+    r = PyObject_CallMethodNoArgs(lock, s_release);
+    Py_DECREF(lock);
+    if (r == NULL) {
+        Py_XDECREF(et);
+        Py_XDECREF(ev);
+        Py_XDECREF(tb);
+        Py_XDECREF(ret);
+        return NULL;
+    }
+    Py_DECREF(r);
+    PyErr_Restore(et, ev, tb);
+    return ret;
+slow:
+    return PyObject_Vectorcall(w->slow_write, args, nargsf, kwnames);
+}
+
+static int Writer_init(Writer *w, PyObject *args, PyObject *kw)
+{
+    static char *names[] = {"log", "producer", "dumps", "default", "option", "pack_frame", "encode_message",
+                            "time", "slow_write", "kind_json", "kind_frame", "flag_lossy", NULL};
+    PyObject *log, *prod, *dumps, *dflt, *option, *pack, *enc, *time_ns, *slow_write, *kj, *kf, *fl;
+    if (!PyArg_ParseTupleAndKeywords(args, kw, "OO!OOOOOOOOOO", names, &log, &ProdType, &prod, &dumps, &dflt,
+                                     &option, &pack, &enc, &time_ns, &slow_write, &kj, &kf, &fl))
+        return -1;
+    PyObject *d = PyObject_GenericGetDict(log, NULL);
+    if (d == NULL)
+        return -1;
+    Py_XSETREF(w->d, d);
+#define KEEP(field, v) do { Py_INCREF(v); Py_XSETREF(w->field, v); } while (0)
+    KEEP(log, log);
+    Py_INCREF(prod);
+    Py_XSETREF(w->prod, (Prod *)prod);
+    KEEP(dumps, dumps);
+    KEEP(dflt, dflt);
+    KEEP(option, option);
+    KEEP(pack_frame, pack);
+    KEEP(encode_message, enc);
+    KEEP(time_ns, time_ns);
+    KEEP(slow_write, slow_write);
+    KEEP(kind_json, kj);
+    KEEP(kind_frame, kf);
+    KEEP(flag_lossy, fl);
+#undef KEEP
+    Py_XSETREF(w->zero, PyLong_FromLong(0));
+    return w->zero == NULL ? -1 : 0;
+}
+
+static int Writer_traverse(Writer *w, visitproc visit, void *arg)
+{
+    Py_VISIT(w->log);
+    Py_VISIT(w->d);
+    Py_VISIT(w->prod);
+    Py_VISIT(w->dumps);
+    Py_VISIT(w->dflt);
+    Py_VISIT(w->option);
+    Py_VISIT(w->pack_frame);
+    Py_VISIT(w->encode_message);
+    Py_VISIT(w->time_ns);
+    Py_VISIT(w->slow_write);
+    return 0;
+}
+
+static int Writer_clear(Writer *w)
+{
+    Py_CLEAR(w->log);
+    Py_CLEAR(w->d);
+    Py_CLEAR(w->prod);
+    Py_CLEAR(w->dumps);
+    Py_CLEAR(w->dflt);
+    Py_CLEAR(w->option);
+    Py_CLEAR(w->pack_frame);
+    Py_CLEAR(w->encode_message);
+    Py_CLEAR(w->time_ns);
+    Py_CLEAR(w->slow_write);
+    Py_CLEAR(w->kind_json);
+    Py_CLEAR(w->kind_frame);
+    Py_CLEAR(w->flag_lossy);
+    Py_CLEAR(w->zero);
+    return 0;
+}
+
+static void Writer_dealloc(Writer *w)
+{
+    PyObject_GC_UnTrack(w);
+    Writer_clear(w);
+    Py_TYPE(w)->tp_free((PyObject *)w);
+}
+
+static PyMethodDef Writer_methods[] = {
+    {"write", (PyCFunction)(void (*)(void))Writer_write, METH_FASTCALL | METH_KEYWORDS,
+     "write(topic, msg, log_time_ns=None, lossy=False) -> bool: mrd.log.shmlog.ShmLog.write"},
+    {NULL},
+};
+
+static PyTypeObject WriterType = {
+    PyVarObject_HEAD_INIT(NULL, 0)
+    .tp_name = "mrd.log._ringc.Writer",
+    .tp_basicsize = sizeof(Writer),
+    .tp_flags = Py_TPFLAGS_DEFAULT | Py_TPFLAGS_HAVE_GC,
+    .tp_doc = "ShmLog.write in one call, on the log's own state (mrd/log/shmlog.py wires it)",
+    .tp_new = PyType_GenericNew,
+    .tp_init = (initproc)Writer_init,
+    .tp_dealloc = (destructor)Writer_dealloc,
+    .tp_traverse = (traverseproc)Writer_traverse,
+    .tp_clear = (inquiry)Writer_clear,
+    .tp_methods = Writer_methods,
+};
+
 static struct PyModuleDef moduledef = {
     PyModuleDef_HEAD_INIT, "_ringc", "the compiled twin of the log ring's producer (mrd/log/ringc.py)", -1, NULL,
 };
 
 PyMODINIT_FUNC PyInit__ringc(void)
 {
-    if (PyType_Ready(&ProdType) < 0)
+    if (PyType_Ready(&ProdType) < 0 || PyType_Ready(&WriterType) < 0)
         return NULL;
 #define INTERN(var, s) if ((var = PyUnicode_InternFromString(s)) == NULL) return NULL
     INTERN(s_channel, "channel");
@@ -517,12 +847,35 @@ PyMODINIT_FUNC PyInit__ringc(void)
     INTERN(s_timestamp, "timestamp");
     INTERN(s_arbitration_id, "arbitration_id");
     INTERN(s_dlc, "dlc");
+    INTERN(s__lock, "_lock");
+    INTERN(s__seq, "_seq");
+    INTERN(s__registry, "_registry");
+    INTERN(s__closed, "_closed");
+    INTERN(s__tids, "_tids");
+    INTERN(s__dropped, "_dropped");
+    INTERN(s__dropped_lossy, "_dropped_lossy");
+    INTERN(s__bad, "_bad");
+    INTERN(s__put, "_put");
+    INTERN(s__lossy_limit, "_lossy_limit");
+    INTERN(s__reject, "_reject");
+    INTERN(s__define, "_define");
+    INTERN(s_acquire, "acquire");
+    INTERN(s_release, "release");
+    INTERN(s_lossy, "lossy");
+    INTERN(s_log_time_ns, "log_time_ns");
+    INTERN(s_time_ns, "time_ns");
 #undef INTERN
+    if ((ONE = PyLong_FromLong(1)) == NULL || (DUMPS_KW = Py_BuildValue("(ss)", "default", "option")) == NULL)
+        return NULL;
+    for (int i = 0; i < 2; i++)
+        PyUnicode_InternInPlace(&PyTuple_GET_ITEM(DUMPS_KW, i));
     PyObject *m = PyModule_Create(&moduledef);
     if (m == NULL)
         return NULL;
     Py_INCREF(&ProdType);
     PyModule_AddObject(m, "Producer", (PyObject *)&ProdType);
+    Py_INCREF(&WriterType);
+    PyModule_AddObject(m, "Writer", (PyObject *)&WriterType);
     PyModule_AddIntConstant(m, "REC_SIZE", REC_SIZE);
     PyModule_AddIntConstant(m, "FRAME_HEAD", FRAME_HEAD);
     PyModule_AddIntConstant(m, "KIND_WRAP", KIND_WRAP);

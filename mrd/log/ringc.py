@@ -71,9 +71,16 @@ class CompiledProducer(Producer):
         self._c.pos = value
 
 
+def Writer(log, producer: CompiledProducer, *args):
+    """The C `ShmLog.write` of `log` (mrd.log.shmlog builds it with the callables the reference write uses:
+    orjson.dumps and its default and option, pack_frame, encode_message, the time module, the reference write
+    bound to `log` for unusual calls, and the kind and flag constants)."""
+    return _ringc.Writer(log, producer._c, *args)
+
+
 def make_producer(ring: Ring, backend: str) -> Producer:
     """The producer of `backend` ("python" or "compiled", as select() gives) on `ring`."""
     return CompiledProducer(ring) if backend == "compiled" else Producer(ring)
 
 
-__all__ = ["CompiledProducer", "IMPORT_ERROR", "MODULE", "compiled_available", "make_producer", "select"]
+__all__ = ["CompiledProducer", "Writer", "IMPORT_ERROR", "MODULE", "compiled_available", "make_producer", "select"]

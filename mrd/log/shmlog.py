@@ -22,8 +22,9 @@ Same interface and contract as `McapLog` (`write`, `stats`, `dropped`, `failing`
   to resume after a write failure appear as `path` while they are written.
 
 The ring's producer has a compiled twin (`ring_backend`, mrd.log.ringc, docs/backend.md): on it `write` is
-`_write_compiled`, the same steps with a frame packed and put in one C call and a dict's orjson bytes put
-in one; the Python `write`, `pack_frame` and `Producer.put` stay the reference (tests/test_ringc.py).
+one C call (`mrd.log._ringc.Writer`), the same steps on this object's own attributes, a frame packed straight
+into the ring and a dict's orjson bytes put by the compiled producer; the Python `write`, `pack_frame` and
+`Producer.put` stay the reference (tests/test_ringc.py).
 """
 
 from __future__ import annotations
@@ -190,8 +191,12 @@ class ShmLog:
         self._put = 0
         self._closed = False
         if ring_backend == "compiled":
-            self._put_frame = self._prod.put_frame
-            self.write = self._write_compiled    # an instance attribute: log.write(...) is that method
+            # write() in one C call on this object's own state (the reference write below, step for step);
+            # an instance attribute: log.write(...) is the C call itself
+            self._writer = ringc.Writer(self, self._prod, orjson.dumps, json_default, _OPTS, pack_frame,
+                                        encode_message, time, ShmLog.write.__get__(self), KIND_JSON, KIND_FRAME,
+                                        FLAG_LOSSY)
+            self.write = self._writer.write
 
     # ---------------------------------------------------------------- hot path
 
@@ -232,55 +237,6 @@ class ShmLog:
                     return False
             elif not self._prod.put(tid, kind, 0, log_time_ns, seq, payload):
                 self._dropped += 1
-                return False
-            self._put += 1
-            return True
-
-    def _write_compiled(self, topic: str, msg: Any, log_time_ns: int | None = None, lossy: bool = False) -> bool:
-        """`write` with the compiled ring producer (mrd.log.ringc): a frame is one C call (packed straight
-        into the ring), a dict orjson's bytes and one C call; the same sequence numbers, counters, results
-        and bytes as `write` (tests/test_ringc.py). A frame value the C side does not pack goes through
-        pack_frame, as in `write`."""
-        with self._lock:
-            seq = self._seq
-            self._seq = seq + 1
-            if topic not in self._registry or self._closed:
-                self._reject(topic)
-            if log_time_ns is None:
-                log_time_ns = time.time_ns()
-            tid = self._tids.get(topic)
-            if tid is None:
-                tid = self._define(topic)
-                if tid is None:          # no room even for the topic's definition
-                    if lossy:
-                        self._dropped_lossy += 1
-                    else:
-                        self._dropped += 1
-                    return False
-            if lossy:
-                flags, limit = FLAG_LOSSY, self._lossy_limit
-            else:
-                flags, limit = 0, None
-            ok = None
-            try:
-                if type(msg) is dict:
-                    kind, payload = KIND_JSON, orjson.dumps(msg, default=json_default, option=_OPTS)
-                elif hasattr(msg, "arbitration_id"):
-                    ok = self._put_frame(tid, flags, log_time_ns, seq, msg, limit)
-                    if ok is None:       # a value the C side does not pack: the reference's pack_frame
-                        kind, payload = KIND_FRAME, pack_frame(msg)
-                else:
-                    kind, payload = KIND_JSON, encode_message(msg)
-            except (TypeError, ValueError, orjson.JSONEncodeError):
-                self._bad += 1
-                return False
-            if ok is None:
-                ok = self._prod.put(tid, kind, flags, log_time_ns, seq, payload, limit)
-            if not ok:
-                if lossy:
-                    self._dropped_lossy += 1
-                else:
-                    self._dropped += 1
                 return False
             self._put += 1
             return True
