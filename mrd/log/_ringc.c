@@ -1,22 +1,26 @@
 /* mrd.log._ringc: the compiled twin of the log's hand-off to its logger process (issue 13).
  *
  * The pure-Python code stays the reference: `mrd.log.shmring.Producer.put` (a record into the
- * shared-memory ring) and `mrd.log.shmlog.pack_frame` (a python-can Message as a binary ring record).
- * This file repeats them step for step so that the ring holds the same bytes, the producer the same
- * position and every call returns the same value (tests/test_ringc.py):
- *   - put: the record head `<IHBBQQ` (payload length, topic id, kind, flags, log time ns, sequence),
- *     the payload, nothing written in the padding to 8 bytes; the "does it fit" rule
+ * shared-memory ring), `mrd.log.shmlog.pack_frame` (a python-can Message as a binary ring record) and
+ * `mrd.log.shmlog.ShmLog.write`. This file repeats them step for step so that the ring holds the same
+ * bytes, the producer the same position, the log the same counters and every call returns the same value
+ * (tests/test_ringc.py):
+ *   - Producer.put: the record head `<IHBBQQ` (payload length, topic id, kind, flags, log time ns,
+ *     sequence), the payload, nothing written in the padding to 8 bytes; the "does it fit" rule
  *     used + waste + need > min(capacity, limit); a record that does not fit before the end of the ring
  *     leaves a WRAP head there (or fewer than 24 bytes, which the consumer skips) and starts at 0; the
  *     head word is stored after the bytes (a release store: the compiler keeps the order too);
- *   - put_frame: pack_frame's `<dIBBB` head, channel and data packed straight into the ring by the
- *     same put.
+ *   - Producer.put_frame: pack_frame's `<dIBBB` head, channel and data packed straight into the ring by
+ *     the same put;
+ *   - Writer.write: ShmLog.write on the log's own instance dict, lock and methods (see Writer below).
  * Anything unusual goes to the reference, so that behaviour (results and exceptions) is the
  * reference's own: put calls the reference Producer.put (bound to the same producer, whose position is
- * this object's `pos`) for an argument that is not a plain int / bytes in range or a position outside
- * [0, 2**62] or a TAIL word beyond it (the reference raises there); put_frame returns None (the caller then runs pack_frame and put) for a Message attribute
- * that is not a plain bool / int / float / str / bytes / bytearray / None in range.
- * The layout constants come from mrd/log/ringc.py (which checks the Python structs' formats).
+ * this object's `pos`) for an argument that is not a plain int / bytes in range, a position outside
+ * [0, 2**62] or a TAIL word beyond the head (the reference raises there); put_frame returns None (the
+ * caller then runs pack_frame and put) for a Message attribute that is not a plain bool / int / float /
+ * str / bytes / bytearray / None in range; Writer.write hands an unusual call to the reference write.
+ * The layout constants come from mrd/log/ringc.py (which checks the record struct's format; pack_frame's
+ * is compared by tests/test_ringc.py).
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
