@@ -557,6 +557,7 @@ static PyObject *dropped(Writer *w, int lossy)
 static PyObject *write_locked(Writer *w, PyObject *topic, PyObject *msg, PyObject *t_arg, int lossy)
 {
     PyObject *seq = NULL, *t = NULL, *tid = NULL, *payload = NULL, *kind = NULL, *ok = NULL, *ret = NULL;
+    PyObject *limit = NULL;
     seq = dget(w, s__seq);                                   /* seq = self._seq; self._seq = seq + 1 */
     if (seq == NULL)
         return NULL;
@@ -570,13 +571,20 @@ static PyObject *write_locked(Writer *w, PyObject *topic, PyObject *msg, PyObjec
     PyObject *reg = dget(w, s__registry);                    /* topic not in self._registry or self._closed */
     if (reg == NULL)
         goto done;
+    Py_INCREF(reg);                       /* held: a topic's __eq__ is Python code, which may change the dict */
     int bad_topic = PySequence_Contains(reg, topic);
+    Py_DECREF(reg);
     if (bad_topic < 0)
         goto done;
     bad_topic = !bad_topic;
     if (!bad_topic) {
         PyObject *closed = dget(w, s__closed);
-        if (closed == NULL || (bad_topic = PyObject_IsTrue(closed)) < 0)
+        if (closed == NULL)
+            goto done;
+        Py_INCREF(closed);
+        bad_topic = PyObject_IsTrue(closed);
+        Py_DECREF(closed);
+        if (bad_topic < 0)
             goto done;
     }
     if (bad_topic) {
@@ -596,21 +604,18 @@ static PyObject *write_locked(Writer *w, PyObject *topic, PyObject *msg, PyObjec
     PyObject *tids = dget(w, s__tids);                       /* tid = self._tids.get(topic) */
     if (tids == NULL)
         goto done;
+    Py_INCREF(tids);
     if (PyDict_CheckExact(tids)) {
         tid = PyDict_GetItemWithError(tids, topic);
-        if (tid == NULL && PyErr_Occurred())
-            goto done;
         Py_XINCREF(tid);
-        if (tid == Py_None) {
-            Py_CLEAR(tid);
-        }
     } else {
         tid = PyObject_CallMethod(tids, "get", "O", topic);
-        if (tid == NULL)
-            goto done;
-        if (tid == Py_None)
-            Py_CLEAR(tid);
     }
+    Py_DECREF(tids);
+    if (tid == NULL && PyErr_Occurred())
+        goto done;
+    if (tid == Py_None)
+        Py_CLEAR(tid);
     if (tid == NULL) {
         tid = PyObject_CallMethodOneArg(w->log, s__define, topic);
         if (tid == NULL)
@@ -621,9 +626,11 @@ static PyObject *write_locked(Writer *w, PyObject *topic, PyObject *msg, PyObjec
         }
     }
     PyObject *flags = lossy ? w->flag_lossy : w->zero;
-    PyObject *limit = NULL;
-    if (lossy && (limit = dget(w, s__lossy_limit)) == NULL)
-        goto done;
+    if (lossy) {
+        if ((limit = dget(w, s__lossy_limit)) == NULL)
+            goto done;
+        Py_INCREF(limit);                 /* held across the encoding (Python code) */
+    }
     Py_ssize_t nput = lossy ? 7 : 6;
     if (PyDict_CheckExact(msg)) {                             /* try: ... */
         PyObject *a[3] = {msg, w->dflt, w->option};
@@ -681,6 +688,7 @@ done:
     Py_XDECREF(tid);
     Py_XDECREF(payload);
     Py_XDECREF(ok);
+    Py_XDECREF(limit);
     return ret;
 }
 
