@@ -12,6 +12,10 @@ round; a new producer of either kind on the ring continues from its head word, a
 bytearray/None, a channel int beyond 64 bits...): the caller then runs pack_frame and put, so a frame
 gives the same bytes, results and exceptions on either backend (tests/test_ringc.py).
 
+`Writer(log, producer, ...)`: `ShmLog.write` itself in one C call, on the log's own attributes, lock and
+methods (`_define`, `_reject`); an unusual call (other keywords, a `lossy` that is not a bool) goes to the
+reference write (mrd.log.shmlog wires it; docs/backend.md).
+
 Selection: `select(requested, stderr)`, mrd.backend's rules (MRD_BACKEND, the one notice); `ShmLog` takes
 `ring_backend` (the daemons pass `core.backend`) and says which one runs (`ShmLog.ring_backend`).
 """
