@@ -56,7 +56,7 @@ def test_missing_venv_module_is_one_line_naming_the_package(tmp_path):
     (tmp_path / "mrd" / "wire").mkdir(parents=True)
     (tmp_path / "mrd" / "log").mkdir(parents=True)
     for f in ("Makefile", "pyproject.toml", "requirements.lock", "setup.py", "cores/_twin.c", "mrd/wire/_wirec.c",
-              "mrd/log/_scanc.c"):
+              "mrd/log/_scanc.c", "mrd/log/_ringc.c"):
         shutil.copy(ROOT / f, tmp_path / f)
     fake = tmp_path / "python3-without-venv"
     fake.write_text(f"#!/bin/sh\nif [ \"$1\" = -m ] && [ \"$2\" = venv ]; then\n"

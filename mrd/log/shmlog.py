@@ -20,6 +20,11 @@ Same interface and contract as `McapLog` (`write`, `stats`, `dropped`, `failing`
   the file properly; when the logger dies, `failing` turns true and writes are dropped and counted.
 - `stats().files` lists the files this side asked for (start and rotations); files the logger opens
   to resume after a write failure appear as `path` while they are written.
+
+The ring's producer has a compiled twin (`ring_backend`, mrd.log.ringc, docs/backend.md): on it `write` is
+one C call (`mrd.log._ringc.Writer`), the same steps on this object's own attributes, a frame packed straight
+into the ring and a dict's orjson bytes put by the compiled producer; the Python `write`, `pack_frame` and
+`Producer.put` stay the reference (tests/test_ringc.py).
 """
 
 from __future__ import annotations
@@ -40,8 +45,9 @@ import orjson
 from mrd import logschemas
 from mrd.log.format import MCAP_SUFFIX, LogError, encode_message, json_default, read_attachment_file
 from mrd.log.shmring import (CONSUMED, FAILURES, FLAG_LOSSY, KIND_FRAME, KIND_JSON, KIND_TOPIC, RESUMED,
-                             TEXT_ERROR, TEXT_PATH, WRITTEN, Producer, Ring)
+                             TEXT_ERROR, TEXT_PATH, WRITTEN, Ring)
 from mrd.log.writer import LogStats
+from mrd.log import ringc
 
 __all__ = ["ShmLog", "pack_frame", "unpack_frame", "SHM_BACKENDS"]
 
@@ -110,19 +116,23 @@ class ShmLog:
                  nice: int = 5, sched: str = "normal", config: dict[str, Any] | None = None,
                  metadata: dict[str, Any] | None = None,
                  attachments: Iterable[tuple[str, bytes | str, str]] = (),
-                 attach_files: Iterable[str | os.PathLike] = (), **mcap_kw: Any) -> None:
+                 attach_files: Iterable[str | os.PathLike] = (), ring_backend: str | None = None,
+                 **mcap_kw: Any) -> None:
         """backend: "shm" (the logger writes with the Python `mcap` writer) or "shm-foxglove" (with
         foxglove-sdk's compiled writer). ring_kib: the ring's size (8 MiB: about 5 s of a controller's
         full log). nice: the logger process's niceness (it yields the cores to the loops; the ring holds
         what it has not written yet). sched: "normal", or "idle" for SCHED_IDLE (a waking loop preempts the
-        logger at once; falls back to `nice` where not permitted). The rest is McapLog's (folder, name, config, metadata, attachments,
+        logger at once; falls back to `nice` where not permitted). ring_backend: the ring producer's, python
+        (the reference) or compiled (mrd.log.ringc: the same bytes), None / "auto" for the default
+        (mrd.backend rules; an explicit compiled where it is not built is a mrd.backend.BackendError);
+        `ring_backend` then says which one runs. The rest is McapLog's (folder, name, config, metadata, attachments,
         attach_files, chunk_size, compression, flush_interval_s, overwrite, scenario, run_id,
         retry_interval_s); `queue_size` is the logger's own queue."""
         if backend not in SHM_BACKENDS:
             raise LogError(f"log backend {backend!r} is not a shared-memory backend: use shm or shm-foxglove")
         if "fileobj" in mcap_kw:
             raise LogError("the shared-memory log writes a file by path: give folder and name, not fileobj")
-        self._registry = logschemas.REGISTRY
+        ring_backend = ringc.select(ring_backend, sys.stderr)
         self._folder = Path(folder)
         name = str(name)
         self._paths = [self._folder / (name if name.endswith(MCAP_SUFFIX) else name + MCAP_SUFFIX)]
@@ -137,8 +147,7 @@ class ShmLog:
         except OSError as e:
             raise LogError(f"cannot create the shared-memory log ring ({ring_kib} KiB): {e}; lower log.shm_ring_kib "
                            "or use log.backend=mcap") from None
-        self._prod = Producer(self._ring)
-        self._lossy_limit = self._ring.capacity // 4
+        self._setup_writes(self._ring, ring_backend)
         ours, theirs = socket.socketpair()
         self._sock = ours
         self._conn = Connection(os.dup(ours.fileno()))
@@ -153,14 +162,6 @@ class ShmLog:
         finally:
             theirs.close()
         self._ctl = threading.Lock()
-        self._lock = threading.Lock()
-        self._seq = 0
-        self._tids: dict[str, int] = {}
-        self._dropped = 0
-        self._dropped_lossy = 0
-        self._bad = 0
-        self._put = 0
-        self._closed = False
         self._final: LogStats | None = None
         self._alive_checked = 0.0
         self._dead = False
@@ -172,6 +173,30 @@ class ShmLog:
         if kind != "ok":
             self._stop_process()
             raise LogError(payload)
+
+    def _setup_writes(self, ring: Ring, ring_backend: str) -> None:
+        """The write side's state on `ring` (its producer of `ring_backend`, the counters); tests/test_ringc.py
+        builds it alone, without a logger process."""
+        self._ring = ring
+        self.ring_backend = ring_backend
+        self._prod = ringc.make_producer(ring, ring_backend)
+        self._lossy_limit = ring.capacity // 4
+        self._lock = threading.Lock()
+        self._registry = logschemas.REGISTRY
+        self._seq = 0
+        self._tids: dict[str, int] = {}
+        self._dropped = 0
+        self._dropped_lossy = 0
+        self._bad = 0
+        self._put = 0
+        self._closed = False
+        if ring_backend == "compiled":
+            # write() in one C call on this object's own state (the reference write below, step for step);
+            # an instance attribute: log.write(...) is the C call itself
+            self._writer = ringc.Writer(self, self._prod, orjson.dumps, json_default, _OPTS, pack_frame,
+                                        encode_message, time, ShmLog.write.__get__(self), KIND_JSON, KIND_FRAME,
+                                        FLAG_LOSSY)
+            self.write = self._writer.write
 
     # ---------------------------------------------------------------- hot path
 
