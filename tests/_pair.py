@@ -23,10 +23,12 @@ def require_netns() -> None:
 
 
 def run_pair(out: Path, scenario: str, mode: str, duration: float | None = None, controller_args=(),
-             plant_args=(), timeout_s: float = 180.0, controller_wrap=(), plant_wrap=()) -> dict:
+             plant_args=(), timeout_s: float = 180.0, controller_wrap=(), plant_wrap=(), echo: bool = False) -> dict:
     """Run mrd-controller and mrd-plant once; returns both exit summaries, exit codes and the commands.
 
     controller_wrap / plant_wrap: argv prefixes for each process (e.g. tests/_sandbox.py UNIT --).
+    echo: mrd-echo (the transport's latency floor, SPEC section 9) instead of the controller, with
+    `controller_args` as its options; it writes no summary (its "controller-summary" is None).
     """
     require_netns()
     out.mkdir(parents=True, exist_ok=True)
@@ -37,9 +39,10 @@ def run_pair(out: Path, scenario: str, mode: str, duration: float | None = None,
     o = shlex.quote(str(out))
     cw = " ".join(shlex.quote(a) for a in controller_wrap)
     pw = " ".join(shlex.quote(a) for a in plant_wrap)
+    ctl = (f"{py} -m service.echo --bus {SPEC} {ca}" if echo else
+           f"{py} -m service --bus {SPEC} --log-dir {o} --summary-json {o}/controller-summary.json --log-level warning {ca}")
     script = f"""
-{cw} {py} -m service --bus {SPEC} --log-dir {o} --summary-json {o}/controller-summary.json --log-level warning {ca} \
-    2> {o}/controller.stderr &
+{cw} {ctl} 2> {o}/controller.stderr &
 C=$!
 {pw} {py} -m plant_emulator --bus {SPEC} --scenario {shlex.quote(scenario)} --mode {mode} {dur} --log-dir {o} \
     --summary-json {o}/plant-summary.json --commands-out {o}/commands.json --log-level warning {pa} 2> {o}/plant.stderr
