@@ -11,6 +11,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 from mrd import cli
+from mrd.backend import BackendError
 from mrd.config import Check, Param
 from mrd.live import live_params
 
@@ -68,6 +69,8 @@ def open_run_log(log_dir: str | None, cfg, name: str, **mcap_kw):
             sink = McapLog(folder, name, config=cfg.as_dict(), run_id=folder.name, backend=backend, **mcap_kw)
     except LogError as e:
         raise cli.InputError(str(e)) from None
+    except BackendError as e:          # MRD_BACKEND=compiled where the log ring's twin is not built
+        raise cli.UsageError(str(e)) from None
     try:
         return open_live(cfg, name, sink)   # the log itself unless live.port is set (mrd.live)
     except BaseException:

@@ -308,6 +308,56 @@ def test_frame_special_values_are_the_references():
         rb.close()
 
 
+
+class _ResizingFrame:
+    """A frame-like object whose timestamp getter reallocates its bytearray data (review of the twin: a
+    pointer taken before the getter ran pointed into freed memory)."""
+    arbitration_id, dlc, channel = 0x123, 8, "can0"
+    is_extended_id = is_remote_frame = is_error_frame = is_fd = False
+    is_rx = True
+
+    def __init__(self):
+        self.data = bytearray(b"ABCDEFGH" * 64)
+
+    @property
+    def timestamp(self):
+        self.data[:] = b"\x00" * 100_000
+        return 1.5
+
+
+def test_a_getter_that_resizes_the_data_packs_what_pack_frame_packs():
+    ra, rb = _ring(4096), _ring(4096)
+    pa, pb = Producer(ra), ringc.CompiledProducer(rb)
+    assert pa.put(1, KIND_FRAME, 0, 5, 6, pack_frame(_ResizingFrame())) is True
+    assert pb.put_frame(1, 0, 5, 6, _ResizingFrame()) is True
+    _same(ra, rb, pa, pb)
+    ra.close()
+    rb.close()
+
+
+def test_keyword_calls_of_the_compiled_put_are_the_references():
+    ra, rb = _ring(4096), _ring(4096)
+    pa, pb = Producer(ra), ringc.CompiledProducer(rb)
+    for kw in (dict(limit=100), dict(limit=10), dict(limit=None)):
+        assert _outcome(lambda: pa.put(1, 0, 0, 5, 6, b"abc", **kw)) == _outcome(lambda: pb.put(1, 0, 0, 5, 6, b"abc", **kw))
+    names = dict(topic_id=1, kind=0, flags=0, t_ns=5, seq=6, payload=b"abc")
+    assert _outcome(lambda: pa.put(**names)) == _outcome(lambda: pb.put(**names))
+    assert _outcome(lambda: pa.put(1, 0, 0, 5, 6, b"abc", bogus=1))[:2] == \
+        _outcome(lambda: pb.put(1, 0, 0, 5, 6, b"abc", bogus=1))[:2]
+    _same(ra, rb, pa, pb)
+    ra.close()
+    rb.close()
+
+
+def test_objects_never_initialised_raise_instead_of_crashing():
+    from mrd.log import _ringc
+    with pytest.raises(RuntimeError, match="not initialised"):
+        _ringc.Producer.__new__(_ringc.Producer).put(1, 0, 0, 0, 0, b"x")
+    assert _ringc.Producer.__new__(_ringc.Producer).put_frame(1, 0, 0, 0, can.Message(data=b"\x01")) is None
+    with pytest.raises(RuntimeError, match="not initialised"):
+        _ringc.Writer.__new__(_ringc.Writer).write("a", {})
+
+
 # ---------------------------------------------------------------------------------------------- ShmLog.write
 
 def _writer(ring: Ring, ring_backend: str) -> ShmLog:

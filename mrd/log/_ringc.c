@@ -174,9 +174,25 @@ static PyObject *slow(Prod *self, PyObject *const *args, Py_ssize_t nargs)
     return PyObject_Vectorcall(self->slow_put, args, nargs, NULL);
 }
 
-/* put(topic_id, kind, flags, t_ns, seq, payload, limit=None) -> bool: Producer.put */
-static PyObject *Prod_put(Prod *self, PyObject *const *args, Py_ssize_t nargs)
+static PyObject *slow_kw(Prod *self, PyObject *const *args, size_t nargsf, PyObject *kwnames)
 {
+    if (self->slow_put == NULL) {
+        PyErr_SetString(PyExc_RuntimeError, "_ringc.Producer: set_slow() was not called");
+        return NULL;
+    }
+    return PyObject_Vectorcall(self->slow_put, args, nargsf, kwnames);
+}
+
+/* put(topic_id, kind, flags, t_ns, seq, payload, limit=None) -> bool: Producer.put */
+static PyObject *Prod_put(Prod *self, PyObject *const *args, size_t nargsf, PyObject *kwnames)
+{
+    Py_ssize_t nargs = PyVectorcall_NARGS(nargsf);
+    if (self->recs == NULL) {
+        PyErr_SetString(PyExc_RuntimeError, "_ringc.Producer is not initialised");
+        return NULL;
+    }
+    if (kwnames != NULL)                         /* keywords: the reference's answer */
+        return slow_kw(self, args, nargsf, kwnames);
     if (nargs != 6 && nargs != 7)
         return slow(self, args, nargs);          /* the reference's own TypeError */
     long long tid, kind, flags;
@@ -287,8 +303,14 @@ static int read_frame(PyObject *msg, Frame *f)
         f->db = "";
         f->dlen = 0;
     } else if (PyByteArray_CheckExact(f->data)) {
-        f->db = PyByteArray_AS_STRING(f->data);
-        f->dlen = PyByteArray_GET_SIZE(f->data);
+        /* copied now, as the reference's bytes(msg.data): the getters read below run Python code that may
+         * resize (reallocate) the bytearray, which would leave a pointer into freed memory */
+        PyObject *copy = PyBytes_FromStringAndSize(PyByteArray_AS_STRING(f->data), PyByteArray_GET_SIZE(f->data));
+        if (copy == NULL)
+            goto fallback;
+        Py_SETREF(f->data, copy);
+        f->db = PyBytes_AS_STRING(copy);
+        f->dlen = PyBytes_GET_SIZE(copy);
     } else if (PyBytes_CheckExact(f->data)) {
         f->db = PyBytes_AS_STRING(f->data);
         f->dlen = PyBytes_GET_SIZE(f->data);
@@ -355,11 +377,15 @@ static PyObject *Prod_put_frame(Prod *self, PyObject *const *args, Py_ssize_t na
     int64_t limit, tail;
     if (!plain_int(args[0], 0, 0xFFFF, &tid) || !plain_int(args[1], 0, 0xFF, &flags)
         || !plain_u64(args[2], &t_ns) || !plain_u64(args[3], &seq)
-        || !plain_limit(nargs == 6 ? args[5] : NULL, &has_limit, &limit) || !tail_ok(self, &tail))
+        || !plain_limit(nargs == 6 ? args[5] : NULL, &has_limit, &limit) || self->recs == NULL)
         Py_RETURN_NONE;
     Frame f = {0};
     if (!read_frame(args[4], &f))
         Py_RETURN_NONE;
+    if (!tail_ok(self, &tail)) {                 /* after the frame's getters, which run Python code */
+        frame_clear(&f);
+        Py_RETURN_NONE;
+    }
     Py_ssize_t chn = f.chlen == CH_NONE ? 0 : f.chlen;
     int64_t n = FRAME_HEAD + chn + f.dlen;
     int64_t pos = self->pos;
@@ -471,7 +497,7 @@ static void Prod_dealloc(Prod *self)
 }
 
 static PyMethodDef Prod_methods[] = {
-    {"put", (PyCFunction)(void (*)(void))Prod_put, METH_FASTCALL,
+    {"put", (PyCFunction)(void (*)(void))Prod_put, METH_FASTCALL | METH_KEYWORDS,
      "put(topic_id, kind, flags, t_ns, seq, payload, limit=None) -> bool: mrd.log.shmring.Producer.put"},
     {"put_frame", (PyCFunction)(void (*)(void))Prod_put_frame, METH_FASTCALL,
      "put_frame(topic_id, flags, t_ns, seq, msg, limit=None) -> bool, or None: pack_frame(msg) and put it "
@@ -667,7 +693,7 @@ static PyObject *write_locked(Writer *w, PyObject *topic, PyObject *msg, PyObjec
     }
     if (ok == NULL) {
         PyObject *pa[7] = {tid, kind, flags, t, seq, payload, limit};
-        ok = Prod_put(w->prod, pa, nput);
+        ok = Prod_put(w->prod, pa, (size_t)nput, NULL);
         if (ok == NULL)
             goto done;
     }
@@ -697,6 +723,10 @@ static PyObject *Writer_write(Writer *w, PyObject *const *args, size_t nargsf, P
 {
     Py_ssize_t nargs = PyVectorcall_NARGS(nargsf);
     PyObject *t = Py_None, *lossy = Py_False;
+    if (w->d == NULL || w->prod == NULL) {
+        PyErr_SetString(PyExc_RuntimeError, "_ringc.Writer is not initialised");
+        return NULL;
+    }
     if (nargs < 2 || nargs > 4)
         goto slow;
     if (nargs >= 3)
