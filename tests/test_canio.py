@@ -169,19 +169,31 @@ def test_candump_cli(tmp_path, capsys):
     assert "not an MCAP file" in capsys.readouterr().err
 
 
-@pytest.mark.timeout(40)
+def _threads(pid: int) -> int:
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            return next(int(line.split()[1]) for line in f if line.startswith("Threads:"))
+    except (OSError, StopIteration, ValueError):
+        return 0
+
+
+@pytest.mark.timeout(120)
 def test_can_logger_and_player_cli_know_the_format(tmp_path):
     """python -m can.logger -f x.mcap records (stopped with SIGINT), python -m can.player x.mcap plays."""
     rec = tmp_path / "cli_rec.mcap"
     p = subprocess.Popen([sys.executable, "-m", "can.logger", "-i", "virtual", "-c", "cli", "-f", str(rec)],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
     try:
-        deadline = time.monotonic() + 20
-        while time.monotonic() < deadline and p.poll() is None and not (rec.exists() and rec.stat().st_size):
-            time.sleep(0.05)  # the writer has written the header: the logger is in its receive loop
-        time.sleep(0.2)
+        # python-can's logger enters its receive loop (where SIGINT ends it cleanly) once the writer is
+        # built: the header is written and the writer's thread runs (a SIGINT before that is python-can's
+        # own uncaught KeyboardInterrupt). Generous time: a CI run once saw this take over 20 s
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and p.poll() is None and not (
+                rec.exists() and rec.stat().st_size and _threads(p.pid) >= 2):
+            time.sleep(0.05)
+        time.sleep(0.5)
         p.send_signal(signal.SIGINT)
-        _, err = p.communicate(timeout=20)
+        _, err = p.communicate(timeout=50)
     finally:
         p.kill()
     assert p.returncode == 0, err
