@@ -181,12 +181,16 @@ def _threads(pid: int) -> int:
 def test_can_logger_and_player_cli_know_the_format(tmp_path):
     """python -m can.logger -f x.mcap records (stopped with SIGINT), python -m can.player x.mcap plays."""
     rec = tmp_path / "cli_rec.mcap"
+    # SIGINT restored to its default in the child: a suite started in the background of a shell without
+    # job control (`(.ci/run &)`) inherits SIGINT ignored, and a Python started so never raises
+    # KeyboardInterrupt, so the logger ran on until killed (seen in two fresh-clone .ci/run runs)
     p = subprocess.Popen([sys.executable, "-m", "can.logger", "-i", "virtual", "-c", "cli", "-f", str(rec)],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         # python-can's logger enters its receive loop (where SIGINT ends it cleanly) once the writer is
         # built: the header is written and the writer's thread runs (a SIGINT before that is python-can's
-        # own uncaught KeyboardInterrupt). Generous time: a CI run once saw this take over 20 s
+        # own uncaught KeyboardInterrupt)
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline and p.poll() is None and not (
                 rec.exists() and rec.stat().st_size and _threads(p.pid) >= 2):
