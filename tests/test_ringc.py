@@ -12,7 +12,7 @@ pure-Python reference (mrd.log.shmring.Producer.put, mrd.log.shmlog.pack_frame a
   both write paths: the same results, sequence numbers, drop, lossy-drop and bad counters, topic ids, ring;
 - either producer continues where the other left off; a real ShmLog on each backend writes the same log;
 - the selection: MRD_BACKEND=python gives the reference producer, the fallback without the extension,
-  core.backend=compiled a configuration error there, a stale build not used.
+  core.backend=compiled a configuration error there (a stale build: tests/test_extension_loaders.py).
 """
 from __future__ import annotations
 
@@ -564,17 +564,6 @@ def test_without_the_extension_the_log_runs_the_reference_and_compiled_is_an_err
     assert "compiled log ring (mrd.log._ringc) is not built" in out[1], p.stdout
     assert out[2].startswith("ERR the compiled backend was asked for but mrd.log._ringc is not built"), p.stdout
     assert out[3].startswith("CFG") and "core.backend" in out[3] and "mrd.log._ringc" in out[3], p.stdout
-
-
-def test_a_build_older_than_its_source_is_not_used(monkeypatch, tmp_path):
-    src = (ROOT / "mrd" / "log" / "_ringc.c").read_bytes()
-    (tmp_path / "_ringc.c").write_bytes(src)
-    monkeypatch.setattr(ringc, "__file__", str(tmp_path / "ringc.py"))
-    mod, why = ringc._load()
-    assert mod is not None and why is None
-    (tmp_path / "_ringc.c").write_bytes(src + b"\n/* edited */\n")
-    mod, why = ringc._load()
-    assert mod is None and "stale build" in why and "make venv" in why
 
 
 def test_built_in_setup_and_checked_by_ci():

@@ -465,19 +465,6 @@ def test_built_with_the_bit_exact_flags():
     assert "ffast-math\"" not in src.replace('"-fno-fast-math"', "")
 
 
-def test_a_build_older_than_its_source_is_not_used(monkeypatch, tmp_path):
-    """An editable install whose cores/_twin.c changed since it was compiled falls back (with the reason)
-    instead of running old arithmetic: the build carries its source's hash."""
-    src = (ROOT / "cores" / "_twin.c").read_bytes()
-    (tmp_path / "_twin.c").write_bytes(src)
-    monkeypatch.setattr(twin, "__file__", str(tmp_path / "twin.py"))
-    mod, why = twin._load_twin()
-    assert mod is not None and why is None
-    (tmp_path / "_twin.c").write_bytes(src + b"\n/* edited */\n")
-    mod, why = twin._load_twin()
-    assert mod is None and "stale build" in why and "make venv" in why
-
-
 def test_daemons_run_lockstep_the_same_on_both_backends(tmp_path):
     """The real daemons (plant emulator + controller in lockstep over a virtual bus, as the golden log is
     made) with core.backend=python and =compiled: the same commands bit for bit, and each controller log

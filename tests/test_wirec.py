@@ -478,17 +478,6 @@ def test_without_the_extension_the_codec_runs_pure_python_and_says_so_once(also_
 # core.backend=compiled without this extension: tests/test_twin.py, parametrized over both twins
 
 
-def test_a_build_older_than_its_source_is_not_used(monkeypatch, tmp_path):
-    src = (ROOT / "mrd" / "wire" / "_wirec.c").read_bytes()
-    (tmp_path / "_wirec.c").write_bytes(src)
-    monkeypatch.setattr(compiled, "__file__", str(tmp_path / "compiled.py"))
-    mod, why = compiled._load()
-    assert mod is not None and why is None
-    (tmp_path / "_wirec.c").write_bytes(src + b"\n/* edited */\n")
-    mod, why = compiled._load()
-    assert mod is None and "stale build" in why and "make venv" in why
-
-
 def test_no_frame_layout_in_the_c_source():
     """Table-driven: the C source names no message, signal, frame ID or data ID of the DBC."""
     src = (ROOT / "mrd" / "wire" / "_wirec.c").read_text()
