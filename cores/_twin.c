@@ -865,6 +865,88 @@ static int read_sample(PyObject *m, double *x)
     return 0;
 }
 
+/* The core's step on the sample values x (z_def, v_def, f_d, z_s, dz_s, i_meas): ControllerCore.step's
+ * arithmetic, in its order; the result in *out. -1 with a Python exception set (the reference's). Core_step
+ * wraps it in a StepResult; closed_loop calls it directly. */
+typedef struct {
+    double icmd, s1, theta[3], W[4], exc, excitation;
+    int any_frozen, faults, nW, nfrozen, fr[3], frozen[4];
+} CoreOut;
+
+static int core_compute(CoreObject *s, double dt, const double *x, int restart, CoreOut *out)
+{
+    double i_app = x[5];
+    if (!isfinite(i_app)) i_app = s->last_command_a;
+    int first = !s->started;
+    if (dt > s->gap_reset_s || first) restart = 1;
+    if (restart) { s->restarts += 1; s->started = 1; }
+    s->t_s += dt;
+    Est *est = &s->est;
+    double z = x[0], v = x[1], fd = x[2];
+    double phi2 = isfinite(z + v) ? det_tanh(s->c1 * v + s->k1 * z) : NAN;
+    int fr_nan[3] = {1, 1, 1};
+    const int *fr;
+    if (isfinite(z) && isfinite(v) && isfinite(fd)) {
+        if (restart && !first) est_decay_only(est, dt);
+        else if (est_step(est, dt, z, v, fd, i_app, phi2) < 0) return -1;
+        fr = est->frozen;
+    } else {
+        fr = fr_nan;
+    }
+    double *theta = out->theta;
+    theta[0] = est->theta[0]; theta[1] = est->theta[1]; theta[2] = est->theta[2];
+    out->exc = est->excitation;
+    double Wce[4];
+    if (s->ce) {
+        double inv_ms = s->ce_inv_ms;
+        Wce[0] = -(s->ce_ks + theta[2]) * inv_ms;
+        Wce[1] = -(s->ce_be + theta[1]) * inv_ms;
+        Wce[2] = s->ce_w13;
+        Wce[3] = -theta[0] * inv_ms;
+    }
+    out->any_frozen = fr[0] || fr[1] || fr[2];
+    out->fr[0] = fr[0]; out->fr[1] = fr[1]; out->fr[2] = fr[2];
+    LawOut o;
+    if (s->law_kind == LAW_PAPER) {
+        if (law_step(&s->law, dt, x[3], x[4], z, v, i_app, s->shared, phi2, restart, s->ce ? Wce : NULL, &o) < 0)
+            return -1;
+    } else if (s->law_kind == LAW_PASSIVE) {
+        o.current = s->passive_current;
+        o.s1 = s->base_lambda * x[3] + x[4];
+        o.nW = 0; o.excitation = NAN; o.faults = 0; o.nfrozen = 0;
+    } else {
+        double dzs = x[4];
+        o.nW = 0; o.excitation = NAN; o.nfrozen = 0;
+        if (!(isfinite(dzs) && isfinite(v))) {
+            o.current = s->sky_imin; o.s1 = NAN; o.faults = FAULT_NONFINITE_INPUT;
+        } else {
+            o.current = dzs * v > 0.0 ? s->sky_imax : s->sky_imin;
+            o.s1 = s->base_lambda * x[3] + dzs;
+            o.faults = 0;
+        }
+    }
+    double icmd = o.current;
+    if (s->dither_a > 0.0 && isfinite(icmd)) {
+        double ph = s->t_s * s->dither_hz;
+        if (isnan(ph)) { PyErr_SetString(PyExc_ValueError, "cannot convert float NaN to integer"); return -1; }
+        if (isinf(ph)) { PyErr_SetString(PyExc_OverflowError, "cannot convert float infinity to integer"); return -1; }
+        ph -= floor(ph);
+        icmd += ph < 0.5 ? s->dither_a : -s->dither_a;
+        double lo = s->dither_lo, hi = s->dither_hi;
+        icmd = icmd < lo ? lo : (icmd > hi ? hi : icmd);
+    }
+    s->last_command_a = icmd;
+    out->icmd = icmd;
+    out->s1 = o.s1;
+    out->nW = o.nW;
+    for (int i = 0; i < 4; i++) out->W[i] = o.nW ? o.W[i] : NAN;
+    out->excitation = o.excitation;
+    out->faults = o.faults;
+    out->nfrozen = o.nfrozen;
+    for (int i = 0; i < 4; i++) out->frozen[i] = o.nfrozen ? o.frozen[i] : 0;
+    return 0;
+}
+
 /* step(dt_s, m, restart=False) -> StepResult */
 static PyObject *Core_step(CoreObject *s, PyObject *const *args, Py_ssize_t nargs, PyObject *kwnames)
 {
@@ -888,75 +970,18 @@ static PyObject *Core_step(CoreObject *s, PyObject *const *args, Py_ssize_t narg
     int restart = 0;
     if (restart_obj != NULL && (restart = PyObject_IsTrue(restart_obj)) < 0) return NULL;
 
-    double i_app = x[5];
-    if (!isfinite(i_app)) i_app = s->last_command_a;
-    int first = !s->started;
-    if (dt > s->gap_reset_s || first) restart = 1;
-    if (restart) { s->restarts += 1; s->started = 1; }
-    s->t_s += dt;
-    Est *est = &s->est;
-    double z = x[0], v = x[1], fd = x[2];
-    double phi2 = isfinite(z + v) ? det_tanh(s->c1 * v + s->k1 * z) : NAN;
-    int fr_nan[3] = {1, 1, 1};
-    const int *fr;
-    if (isfinite(z) && isfinite(v) && isfinite(fd)) {
-        if (restart && !first) est_decay_only(est, dt);
-        else if (est_step(est, dt, z, v, fd, i_app, phi2) < 0) return NULL;
-        fr = est->frozen;
-    } else {
-        fr = fr_nan;
-    }
-    double theta[3] = {est->theta[0], est->theta[1], est->theta[2]};
-    double exc = est->excitation;
-    double Wce[4];
-    if (s->ce) {
-        double inv_ms = s->ce_inv_ms;
-        Wce[0] = -(s->ce_ks + theta[2]) * inv_ms;
-        Wce[1] = -(s->ce_be + theta[1]) * inv_ms;
-        Wce[2] = s->ce_w13;
-        Wce[3] = -theta[0] * inv_ms;
-    }
-    int any_frozen = fr[0] || fr[1] || fr[2];
-    LawOut o;
-    if (s->law_kind == LAW_PAPER) {
-        if (law_step(&s->law, dt, x[3], x[4], z, v, i_app, s->shared, phi2, restart, s->ce ? Wce : NULL, &o) < 0)
-            return NULL;
-    } else if (s->law_kind == LAW_PASSIVE) {
-        o.current = s->passive_current;
-        o.s1 = s->base_lambda * x[3] + x[4];
-        o.nW = 0; o.excitation = NAN; o.faults = 0; o.nfrozen = 0;
-    } else {
-        double dzs = x[4];
-        o.nW = 0; o.excitation = NAN; o.nfrozen = 0;
-        if (!(isfinite(dzs) && isfinite(v))) {
-            o.current = s->sky_imin; o.s1 = NAN; o.faults = FAULT_NONFINITE_INPUT;
-        } else {
-            o.current = dzs * v > 0.0 ? s->sky_imax : s->sky_imin;
-            o.s1 = s->base_lambda * x[3] + dzs;
-            o.faults = 0;
-        }
-    }
-    double icmd = o.current;
-    if (s->dither_a > 0.0 && isfinite(icmd)) {
-        double ph = s->t_s * s->dither_hz;
-        if (isnan(ph)) { PyErr_SetString(PyExc_ValueError, "cannot convert float NaN to integer"); return NULL; }
-        if (isinf(ph)) { PyErr_SetString(PyExc_OverflowError, "cannot convert float infinity to integer"); return NULL; }
-        ph -= floor(ph);
-        icmd += ph < 0.5 ? s->dither_a : -s->dither_a;
-        double lo = s->dither_lo, hi = s->dither_hi;
-        icmd = icmd < lo ? lo : (icmd > hi ? hi : icmd);
-    }
-    s->last_command_a = icmd;
+    CoreOut o;
+    if (core_compute(s, dt, x, restart, &o) < 0) return NULL;
     PyObject *items[10];
-    items[0] = PyFloat_FromDouble(icmd);
+    items[0] = PyFloat_FromDouble(o.icmd);
     items[1] = PyFloat_FromDouble(o.s1);
-    items[2] = tuple_of(theta, 3);
+    items[2] = tuple_of(o.theta, 3);
     items[3] = o.nW ? tuple_of(o.W, 4) : PyTuple_New(0);
-    items[4] = PyFloat_FromDouble(exc);
+    items[4] = PyFloat_FromDouble(o.exc);
     items[5] = PyFloat_FromDouble(o.excitation);
-    items[6] = Py_NewRef(any_frozen ? Py_True : Py_False);
+    items[6] = Py_NewRef(o.any_frozen ? Py_True : Py_False);
     items[7] = PyLong_FromLong(o.faults);
-    items[8] = bools(fr, 3);
+    items[8] = bools(o.fr, 3);
     items[9] = o.nfrozen ? bools(o.frozen, 4) : PyTuple_New(0);
     return named(StepResultType, items, 10);
 }
@@ -1506,6 +1531,81 @@ static PyObject *m_sym4(PyObject *self, PyObject *args)
 }
 
 /* set_types(StepResult, Measurement, Truth, detmath_module) */
+/* ------------------------------------------------------------------ tools.sim.run: the closed loop */
+
+#define SIM_REC_COLS 20     /* tools.sim.REC_COLS: the row run() records per period */
+
+/* closed_loop(core, plant, k0, count, period_s, rec, cmds): periods k0 .. k0+count-1 of tools.sim.run's
+ * loop without a wire, a force law, sensor noise or a command delay, as that loop runs them on the
+ * compiled objects (m = plant.measure(); r = core.step(period_s, m); tr = plant.truth(); the row;
+ * plant.advance(period_s, r.current_a)) with the same C functions in the same order, but without the
+ * Measurement, StepResult and Truth objects in between: row k of `rec` (a writable buffer of doubles,
+ * SIM_REC_COLS a row) and cmds[k] (the command) are written. A core step's exception is raised as the
+ * step raised it; the rows before it are written. */
+static PyObject *m_closed_loop(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (nargs != 7) {
+        PyErr_SetString(PyExc_TypeError, "closed_loop(core, plant, k0, count, period_s, rec, cmds)");
+        return NULL;
+    }
+    if (!PyObject_TypeCheck(args[0], &CoreType) || !PyObject_TypeCheck(args[1], &PlantType)) {
+        PyErr_SetString(PyExc_TypeError, "closed_loop: core must be a cores._twin.Core and plant a cores._twin.Plant");
+        return NULL;
+    }
+    CoreObject *c = (CoreObject *)args[0];
+    PlantObject *p = (PlantObject *)args[1];
+    Py_ssize_t k0 = PyLong_AsSsize_t(args[2]);
+    if (k0 == -1 && PyErr_Occurred()) return NULL;
+    Py_ssize_t count = PyLong_AsSsize_t(args[3]);
+    if (count == -1 && PyErr_Occurred()) return NULL;
+    double dt = PyFloat_AsDouble(args[4]);
+    if (dt == -1.0 && PyErr_Occurred()) return NULL;
+    if (k0 < 0 || count < 0) { PyErr_SetString(PyExc_ValueError, "closed_loop: k0 and count must be >= 0"); return NULL; }
+    Py_buffer rb, cb;
+    if (PyObject_GetBuffer(args[5], &rb, PyBUF_WRITABLE | PyBUF_C_CONTIGUOUS) < 0) return NULL;
+    if (PyObject_GetBuffer(args[6], &cb, PyBUF_WRITABLE | PyBUF_C_CONTIGUOUS) < 0) { PyBuffer_Release(&rb); return NULL; }
+    PyObject *ret = NULL;
+    if (rb.len / (Py_ssize_t)(SIM_REC_COLS * sizeof(double)) < k0 + count
+        || cb.len / (Py_ssize_t)sizeof(double) < k0 + count) {
+        PyErr_SetString(PyExc_ValueError, "closed_loop: rec or cmds is too short for these periods");
+        goto done;
+    }
+    double *rec = (double *)rb.buf + k0 * SIM_REC_COLS, *cmds = (double *)cb.buf + k0;
+    for (Py_ssize_t k = 0; k < count; k++) {
+        /* plant.measure(): Plant_measure's values */
+        double x1 = p->x[0], x2 = p->x[1], x3 = p->x[2], x4 = p->x[3];
+        double zd = x1 - x3, vd = x2 - x4, ic, iff;
+        currents(p, &ic, &iff);
+        double m[6] = {zd, vd, damper_force(p, iff, zd, vd), x1, x2, ic};
+        /* core.step(period_s, m) */
+        CoreOut o;
+        if (core_compute(c, dt, m, 0, &o) < 0) goto done;
+        /* plant.truth(): Plant_truth's values */
+        double zr, dzr, dv[4];
+        road_at(p, p->t_s, &zr, &dzr);
+        zd = p->x[0] - p->x[2];
+        vd = p->x[1] - p->x[3];
+        currents(p, &ic, &iff);
+        double tyre = p->kt * (p->x[2] - zr) + p->bf * (p->x[3] - dzr);
+        deriv(p, p->x[0], p->x[1], p->x[2], p->x[3], zr, dzr, iff, dv);
+        double *r = rec + k * SIM_REC_COLS;
+        r[0] = p->t_s; r[1] = p->x[0]; r[2] = dv[1]; r[3] = zd; r[4] = vd; r[5] = damper_force(p, iff, zd, vd);
+        r[6] = tyre; r[7] = zr; r[8] = ic; r[9] = p->x[1];
+        r[10] = p->yI; r[11] = p->c0; r[12] = p->k0;
+        r[13] = o.theta[0]; r[14] = o.theta[1]; r[15] = o.theta[2];
+        r[16] = o.W[0]; r[17] = o.W[1]; r[18] = o.W[2]; r[19] = o.W[3];     /* NaN without a W (baselines) */
+        cmds[k] = o.icmd;
+        /* plant.advance(period_s, float(i_cmd)) */
+        plant_span(p, dt, o.icmd, p->substeps);
+        plant_end_period(p);
+    }
+    ret = Py_NewRef(Py_None);
+done:
+    PyBuffer_Release(&rb);
+    PyBuffer_Release(&cb);
+    return ret;
+}
+
 static PyObject *m_set_types(PyObject *self, PyObject *args)
 {
     PyObject *sr, *me, *tr, *dm;
@@ -1534,6 +1634,8 @@ static PyMethodDef module_methods[] = {
     {"tanh", m_tanh, METH_O, "cores.detmath.tanh"},
     {"sym3_min_eig", m_sym3, METH_VARARGS, "cores.linalg.sym3_min_eig on the upper triangle a11 a12 a13 a22 a23 a33"},
     {"sym4_min_eig", m_sym4, METH_VARARGS, "cores.linalg.sym4_min_eig"},
+    {"closed_loop", (PyCFunction)(void (*)(void))m_closed_loop, METH_FASTCALL,
+     "closed_loop(core, plant, k0, count, period_s, rec, cmds): tools.sim.run's periods without objects"},
     {"set_types", m_set_types, METH_VARARGS, "set_types(StepResult, Measurement, Truth, cores.detmath)"},
     {NULL}
 };
@@ -1582,5 +1684,6 @@ PyMODINIT_FUNC PyInit__twin(void)
     PyModule_AddIntConstant(m, "ROAD_BUMP", ROAD_BUMP);
     PyModule_AddIntConstant(m, "ROAD_SINE", ROAD_SINE);
     PyModule_AddIntConstant(m, "ROAD_ISO", ROAD_ISO);
+    PyModule_AddIntConstant(m, "SIM_REC_COLS", SIM_REC_COLS);
     return m;
 }

@@ -211,6 +211,18 @@ class CompiledQuarterCarPlant:
         self._c.end_period()
 
 
+def closed_loop_of(core, plant):
+    """`tools.sim.run`'s closed loop in C for this pair, as `loop(k0, count, period_s, rec, cmds)`
+    (`cores._twin.closed_loop`: rows k0 .. k0+count-1 of `rec`, the commands in `cmds`), or None where
+    it does not apply: a backend not compiled, sensor noise (Python's seeded `random`, around the C
+    plant), a core the twin does not cover."""
+    if _twin is None or type(core) is not CompiledCore or type(plant) is not CompiledQuarterCarPlant \
+            or plant.noise.active:
+        return None
+    c, p, loop = core._c, plant._c, _twin.closed_loop
+    return lambda k0, count, period_s, rec, cmds: loop(c, p, k0, count, period_s, rec, cmds)
+
+
 def compile_plant(plant, backend: str = "python"):
     """`plant` itself on the python backend (or when the twin does not cover it: the bench, a road kind
     of its own), else a `CompiledQuarterCarPlant` starting from its state."""

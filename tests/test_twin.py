@@ -201,6 +201,143 @@ def test_mrd_sim_with_delay_and_wire_is_the_same_on_both_backends(delay_ms, quan
     assert runs[0].commands == runs[1].commands
 
 
+@pytest.mark.parametrize("controller", twin.COMPILED_CONTROLLERS)
+@pytest.mark.parametrize("scenario", SCENARIOS)
+def test_mrd_sim_closed_loop_in_c_is_the_per_period_loop(scenario, controller, monkeypatch):
+    """tools.sim.run's closed loop in one C call per progress report (cores._twin.closed_loop) gives the
+    per-period loop's bits on the same compiled objects (every Series column, every command, every metric,
+    the progress calls), and it is the path taken where it applies (the bench scenario, case1, is pure
+    Python: no compiled plant, so neither loop is C there)."""
+    import json
+
+    from tools.sim import REC_COLS, run
+
+    assert _twin.SIM_REC_COLS == REC_COLS
+    calls = []
+    loop = _twin.closed_loop
+    monkeypatch.setattr(_twin, "closed_loop", lambda *a: (calls.append(a[3]), loop(*a))[1])
+    sc = load_scenario(scenario)
+    prog_a, prog_b = [], []
+    a = run(sc, CoreConfig(controller=controller), backend="compiled", _loop="python", progress=prog_a.append)
+    assert calls == []
+    b = run(sc, CoreConfig(controller=controller), backend="compiled", progress=prog_b.append)
+    covered = sc.plant != "bench"
+    assert (sum(calls) == b.steps) if covered else calls == []
+    assert len(calls) <= 22 if covered else True          # one call per progress report, not per period
+    assert _series_bits(a) == _series_bits(b)
+    assert struct.pack(f"{len(a.commands)}d", *a.commands) == struct.pack(f"{len(b.commands)}d", *b.commands)
+    assert json.dumps(a.metrics, sort_keys=True) == json.dumps(b.metrics, sort_keys=True)
+    assert prog_a == prog_b and len(prog_a) >= 20
+
+
+def test_mrd_sim_closed_loop_in_c_only_where_it_applies(monkeypatch):
+    """A command delay, a wire, sensor noise or a force law keep the per-period loop (the pieces the C loop
+    does not repeat); the results are still those of the reference."""
+    from mrd.wire.codec import Codec
+    from mrd.wire.quantize import SensorWire
+    from tools.sim import run
+
+    calls = []
+    loop = _twin.closed_loop
+    monkeypatch.setattr(_twin, "closed_loop", lambda *a: (calls.append(1), loop(*a))[1])
+    sc = load_scenario("bump")
+    run(sc, CoreConfig(), command_delay_s=1e-3, backend="compiled")
+    run(sc, CoreConfig(), wire=SensorWire(Codec()), backend="compiled")
+    run(sc, CoreConfig(controller="groundhook"), backend="compiled")
+    assert calls == []
+    noisy = QuarterCarPlant(PAPER, BumpRoad(), noise=SensorNoise(f_d_n=1.0, seed=3))
+    assert twin.closed_loop_of(twin.make_core(CoreConfig(), "compiled"), twin.compile_plant(noisy, "compiled")) is None
+    assert twin.closed_loop_of(ControllerCore(CoreConfig()), twin.compile_plant(QuarterCarPlant(PAPER, BumpRoad()),
+                                                                                "compiled")) is None
+    run(sc, CoreConfig(), backend="compiled")
+    assert calls
+
+
+@st.composite
+def closed_loop_runs(draw):
+    (road, coil, mr, x0, substeps, drift, _noise), _periods = draw(plant_runs())
+    cfg, _steps = draw(sample_runs())
+    n = draw(st.integers(1, 400))
+    cuts = sorted(set(draw(st.lists(st.integers(1, max(1, n - 1)), max_size=6))) - {n})
+    return (road, coil, mr, x0, substeps, drift), cfg, n, cuts
+
+
+@given(closed_loop_runs())
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
+def test_closed_loop_equals_the_per_period_calls(run):
+    """cores._twin.closed_loop on random plants (roads, actuator lags, drift, sub-steps) and controller
+    configurations, in chunks cut anywhere: every row and command is what measure, step, truth and
+    advance give one by one."""
+    from array import array
+
+    from tools.sim import REC_COLS
+
+    (road, coil, mr, x0, substeps, drift), cfg, n, cuts = run
+    make = lambda: twin.compile_plant(QuarterCarPlant(PAPER, road, x0, substeps=substeps, coil_tau_s=coil,  # noqa: E731
+                                                      drift=drift, mr_tau_s=mr), "compiled")
+    p1, c1 = make(), twin.make_core(cfg, "compiled")
+    ref_rows, ref_cmds, raised = [], [], None
+    for _ in range(n):
+        try:
+            r = c1.step(1e-3, p1.measure())
+        except Exception as e:  # noqa: BLE001 - the loop must raise the step's own exception
+            raised = type(e)
+            break
+        tr = p1.truth()
+        ref_rows.append((tr.t_s, tr.x[0], tr.ddz_s_mps2, tr.z_def_m, tr.v_def_mps, tr.f_mr_n, tr.tyre_load_n,
+                         tr.z_r_m, tr.current_applied_a, tr.x[1], *tr.damper, *r.theta, *(r.W or (math.nan,) * 4)))
+        ref_cmds.append(r.current_a)
+        p1.advance(1e-3, float(r.current_a))
+    p2, c2 = make(), twin.make_core(cfg, "compiled")
+    loop = twin.closed_loop_of(c2, p2)
+    assert loop is not None
+    rec, cmd = array("d", bytes(8 * REC_COLS * n)), array("d", bytes(8 * n))
+    bounds = [0, *cuts, n]
+    try:
+        for a, b in zip(bounds, bounds[1:]):
+            loop(a, b - a, 1e-3, rec, cmd)
+    except Exception as e:  # noqa: BLE001
+        assert raised is type(e)
+    else:
+        assert raised is None
+    k = len(ref_rows)
+    got = [tuple(rec[i * REC_COLS:(i + 1) * REC_COLS]) for i in range(k)]
+    for i in range(k):
+        same(ref_rows[i], got[i], f"period {i} row")
+    same(tuple(ref_cmds), tuple(cmd[:k]), "commands")
+    if raised is None:
+        same(p1.x, p2.x, "final x")
+        same(p1.t_s, p2.t_s, "final t_s")
+        _same_state_compiled(c1, c2)
+
+
+def _same_state_compiled(a, b) -> None:
+    sa, sb = a._c.state(), b._c.state()
+    assert sa.keys() == sb.keys()
+    for key in sa:
+        va, vb = sa[key], sb[key]
+        same(tuple(va) if isinstance(va, list) else va, tuple(vb) if isinstance(vb, list) else vb, key)
+
+
+def test_closed_loop_refuses_bad_arguments():
+    from array import array
+
+    core = twin.make_core(CoreConfig(), "compiled")
+    plant = twin.compile_plant(QuarterCarPlant(PAPER, BumpRoad()), "compiled")
+    rec, cmd = array("d", bytes(8 * 20 * 10)), array("d", bytes(8 * 10))
+    with pytest.raises(TypeError):
+        _twin.closed_loop(plant._c, core._c, 0, 1, 1e-3, rec, cmd)
+    with pytest.raises(TypeError):
+        _twin.closed_loop(core._c, plant._c, 0, 1, 1e-3, rec)
+    with pytest.raises(ValueError, match="too short"):
+        _twin.closed_loop(core._c, plant._c, 5, 6, 1e-3, rec, cmd)
+    with pytest.raises(ValueError, match=">= 0"):
+        _twin.closed_loop(core._c, plant._c, -1, 1, 1e-3, rec, cmd)
+    with pytest.raises(BufferError):
+        _twin.closed_loop(core._c, plant._c, 0, 1, 1e-3, b"x" * 160 * 10, cmd)   # read-only buffer
+    assert plant.t_s == 0.0                                                        # nothing ran
+
+
 def test_baselines_stay_pure_python_on_the_compiled_backend():
     for name in ("lqr", "groundhook", "skyhook-continuous"):
         core = twin.make_core(CoreConfig(controller=name), "compiled")

@@ -184,12 +184,13 @@ class SimResult:
 
 def run(scenario: Scenario, core_cfg: CoreConfig, period_s: float = CONTROL_PERIOD_S,
         wire=None, progress: Callable[[float], None] | None = None, command_delay_s: float = 0.0,
-        backend: str | None = None) -> SimResult:
+        backend: str | None = None, _loop: str = "auto") -> SimResult:
     """Run one scenario closed loop. `wire` (a `mrd.wire.quantize.SensorWire`) models the bus: samples
     are saturated and quantised as the DBC carries them, and so is the commanded current. The command
     computed from sample k acts from t_k + command_delay_s; `commands` lists them as computed.
     `backend` (`cores.twin`): python, compiled, or None for the default (compiled when built); the
-    results are the same bits either way."""
+    results are the same bits either way. `_loop="python"` (tests) keeps the per-period Python loop on
+    the compiled backend, where the closed loop would otherwise run in one C call per progress report."""
     if not command_delay_s >= 0.0:
         raise ValueError("command_delay_s must be >= 0")
     backend = twin.select(backend, sys.stderr)
@@ -211,7 +212,23 @@ def run(scenario: Scenario, core_cfg: CoreConfig, period_s: float = CONTROL_PERI
     direct = command_delay_s == 0.0
     t0 = time.perf_counter()
     report_every = max(1, n // 20)
-    for k in range(n):
+    loop = twin.closed_loop_of(core, plant) if (direct and wire is None and not force_law and _loop != "python") \
+        else None
+    if loop is not None:
+        # the same periods in one C call per progress report (cores._twin.closed_loop: the compiled objects'
+        # own functions in the order of the loop below, without the objects between them; same bits,
+        # tests/test_twin.py)
+        rec = array("d", bytes(8 * REC_COLS * n))
+        cmd = array("d", bytes(8 * n))
+        k = 0
+        while k < n:
+            count = 1 if k == 0 else min(report_every, n - k)
+            loop(k, count, period_s, rec, cmd)
+            k += count
+            if progress is not None and (k - 1) % report_every == 0:
+                progress((k - 1) / n)
+        commands = cmd.tolist()
+    for k in range(n if loop is None else 0):
         m = plant.measure()
         if wire is not None:
             m = wire(m)
