@@ -252,8 +252,10 @@ def bench_replay(seconds: float, repeat: int) -> None:
         print(f"   per step: read {us(t_read):.1f} us (MCAP records {us(t_rec):.1f} us with the {rbe} log scanner, "
               "the rest JSON of 1 message), "
               + ", ".join(f"core {be} {us(t_core[be]):.1f} us" for be in BACKENDS)
-              + f", the compact records' fast path (inputs + compare, {rbe}) {us(t_fast):.1f} us, the rest of the loop "
-              f"{us(rest):.1f} us (compiled)")
+              + f", the compact records' fast path (inputs + compare, {rbe}) {us(t_fast):.1f} us, "
+              + (f"the rest of the loop {us(rest):.1f} us (compiled)" if rest > 0 else
+                 f"no rest of the loop to see (the parts timed apart sum to {us(-rest):.1f} us more than the "
+                 "whole replay's step: each runs on its own, with the collector off, over lists built first)"))
         print(f"   without the core, reading + inputs + compare bound replay at "
               f"{n * 1e-3 / (t_read + t_fast):.0f}x real time")
         full = _full_copy(ctrl, Path(tmp) / "full.mcap")
