@@ -1542,6 +1542,14 @@ static PyObject *m_sym4(PyObject *self, PyObject *args)
  * Measurement, StepResult and Truth objects in between: row k of `rec` (a writable buffer of doubles,
  * SIM_REC_COLS a row) and cmds[k] (the command) are written. A core step's exception is raised as the
  * step raised it; the rows before it are written. */
+static int is_double_buffer(const Py_buffer *b)
+{
+    const char *f = b->format;
+    if (f == NULL || b->itemsize != (Py_ssize_t)sizeof(double)) return 0;
+    if (f[0] == '@' || f[0] == '=' || (PY_LITTLE_ENDIAN && f[0] == '<')) f++;     /* native byte order */
+    return f[0] == 'd' && f[1] == '\0' && ((uintptr_t)b->buf % _Alignof(double)) == 0;
+}
+
 static PyObject *m_closed_loop(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
     if (nargs != 7) {
@@ -1562,11 +1570,19 @@ static PyObject *m_closed_loop(PyObject *self, PyObject *const *args, Py_ssize_t
     if (dt == -1.0 && PyErr_Occurred()) return NULL;
     if (k0 < 0 || count < 0) { PyErr_SetString(PyExc_ValueError, "closed_loop: k0 and count must be >= 0"); return NULL; }
     Py_buffer rb, cb;
-    if (PyObject_GetBuffer(args[5], &rb, PyBUF_WRITABLE | PyBUF_C_CONTIGUOUS) < 0) return NULL;
-    if (PyObject_GetBuffer(args[6], &cb, PyBUF_WRITABLE | PyBUF_C_CONTIGUOUS) < 0) { PyBuffer_Release(&rb); return NULL; }
+    if (PyObject_GetBuffer(args[5], &rb, PyBUF_WRITABLE | PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) return NULL;
+    if (PyObject_GetBuffer(args[6], &cb, PyBUF_WRITABLE | PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) {
+        PyBuffer_Release(&rb);
+        return NULL;
+    }
     PyObject *ret = NULL;
-    if (rb.len / (Py_ssize_t)(SIM_REC_COLS * sizeof(double)) < k0 + count
-        || cb.len / (Py_ssize_t)sizeof(double) < k0 + count) {
+    /* doubles only (array('d'), a float64 array), aligned: anything else is a caller's mistake */
+    if (!is_double_buffer(&rb) || !is_double_buffer(&cb)) {
+        PyErr_SetString(PyExc_TypeError, "closed_loop: rec and cmds must be aligned buffers of doubles (array('d'))");
+        goto done;
+    }
+    Py_ssize_t rows = rb.len / (Py_ssize_t)(SIM_REC_COLS * sizeof(double)), ncmd = cb.len / (Py_ssize_t)sizeof(double);
+    if (k0 > rows || count > rows - k0 || k0 > ncmd || count > ncmd - k0) {   /* no k0 + count: it can overflow */
         PyErr_SetString(PyExc_ValueError, "closed_loop: rec or cmds is too short for these periods");
         goto done;
     }

@@ -112,10 +112,6 @@ PARAMS = [
           "(or the safe state) restarts the filters from the next sample", min=0.1, max=1e6),
     Param("timing.status_rate_hz", float, 50.0, "Hz", "ControllerStatus frame rate (at least the DBC's cycle "
           "rate of ControllerStatus, at most 100 Hz)", min=1.0, max=100.0),
-    Param("timing.housekeeping_slack_periods", int, 2, "periods", "while samples flow, the status frame, the "
-          "once-a-second notification, GC and log rotation wait for the turn right after a command went out, at "
-          "most this many periods past their time, so that they never delay a waiting sample (0: each at its "
-          "time, as before this key existed; logs without it replay so)", min=0, max=20),
     Param("safety.sample_timeout_ms", float, 5.0, "ms", "no valid sample for this long: safe state", min=1.0, max=10000.0),
     Param("safety.max_sample_age_ms", float, 0.0, "ms", "a sample whose first frame reached the interface longer "
           "ago than this when it is complete is stale: rejected and counted, no step. 0: no check. About 3 periods "
@@ -161,9 +157,6 @@ def migrate_logged_config(d: dict) -> dict:
     import copy
 
     d = copy.deepcopy(d)
-    timing = d.get("timing")
-    if isinstance(timing, dict) and "period_ms" in timing and "housekeeping_slack_periods" not in timing:
-        timing["housekeeping_slack_periods"] = 0     # written before the key: housekeeping ran at its time
     for old, new in RENAMED_KEYS.items():
         o_sec, o_key = old.split(".", 1)
         n_sec, n_key = new.split(".", 1)

@@ -193,12 +193,6 @@ class ControllerDaemon(StatusReports):
         self.next_status_ns = now + self.status_period_ns
         self.next_notify_ns = now + STATUS_NOTIFY_PERIOD_NS
         self.next_gc_ns = now + GC_PERIOD_NS
-        # housekeeping in the slack: while samples flow (RUNNING), the status frame, the once-a-second
-        # notification and GC, and a rotation wait for the turn right after the next command went out
-        # (`just_sent`), at most timing.housekeeping_slack_periods past their time, instead of running
-        # at their deadline, which falls anywhere in the period, often while a sample waits (issue 13)
-        self.just_sent = False
-        self.hk_slack_ns = cfg["timing.housekeeping_slack_periods"] * self.period_ns
         self.rotate_period_ns = int(cfg["log.rotate_minutes"] * 60e9)
         self.next_rotate_ns = now + self.rotate_period_ns
         self.gc_managed = not gc.isenabled()
@@ -341,7 +335,6 @@ class ControllerDaemon(StatusReports):
         t2 = clock()
         send_frame(self.bus, fid, data, self.tx, own=self.own)
         t_sent = clock()
-        self.just_sent = True
         ph.add(P_STEP, t1 - t0)
         ph.add(P_ENCODE, t2 - t1)
         ph.add(P_SEND, t_sent - t2)
@@ -444,13 +437,9 @@ class ControllerDaemon(StatusReports):
         self.event("warning", "bus", "foreign_sender", f"{n} frames with our IDs from another sender; first: {first}")
 
     def periodic(self, now: int) -> None:
-        """Safe-state timer, status frames, sd_notify, GC in slack time: while RUNNING, the status
-        frame, the notification, rotation and GC run on the turn right after a command went out, or once
-        they are `hk_slack_ns` overdue (a sample lost); in the other states at their time."""
+        """Safe-state timer, status frames, sd_notify, GC in slack time."""
         S = self.S
         self.turn_ns = now
-        late = 0 if self.just_sent or self.state != S.RUNNING else self.hk_slack_ns
-        self.just_sent = False
         self.check_timeout(now)
         self.check_bus(now)
         self.check_foreign()
@@ -468,30 +457,28 @@ class ControllerDaemon(StatusReports):
             self.next_safe_ns += self.period_ns
             if now - self.next_safe_ns > self.period_ns:      # missed periods are skipped, not burst
                 self.next_safe_ns = now + self.period_ns
-        if now >= self.next_status_ns + late:
+        if now >= self.next_status_ns:
             self.send_status(now)
             self.next_status_ns += self.status_period_ns
             if now - self.next_status_ns > self.status_period_ns:
                 self.next_status_ns = now + self.status_period_ns
-        if now >= self.next_notify_ns + late:
+        if now >= self.next_notify_ns:
             self.rx_clock.resync()
             self.update_timing_figures()
             self.notifier.status(self.status_line())
             self.n_latency.reset()
             self.next_notify_ns = now + STATUS_NOTIFY_PERIOD_NS
         self.notifier.watchdog_if_due(now)
-        if self.rotate_period_ns and now >= self.next_rotate_ns + late:       # bounded memory on long runs
+        if self.rotate_period_ns and now >= self.next_rotate_ns:       # bounded memory on long runs
             self.next_rotate_ns = now + self.rotate_period_ns
             self.rotate_log()
-        if self.gc_managed and now >= self.next_gc_ns + late:
+        if self.gc_managed and now >= self.next_gc_ns:
             gc.collect(0)
             self.counters.gc_runs += 1
             self.next_gc_ns = now + GC_PERIOD_NS
 
     def next_deadline(self) -> int:
         d = min(self.next_status_ns, self.next_notify_ns)
-        if self.state == self.S.RUNNING:
-            d += self.hk_slack_ns          # a sample's turn comes first (periodic: housekeeping in the slack)
         if self.state == self.S.SAFE:
             d = min(d, self.next_safe_ns)
         else:

@@ -335,7 +335,22 @@ def test_closed_loop_refuses_bad_arguments():
         _twin.closed_loop(core._c, plant._c, -1, 1, 1e-3, rec, cmd)
     with pytest.raises(BufferError):
         _twin.closed_loop(core._c, plant._c, 0, 1, 1e-3, b"x" * 160 * 10, cmd)   # read-only buffer
-    assert plant.t_s == 0.0                                                        # nothing ran
+    with pytest.raises(ValueError, match="too short"):                           # k0 + count overflows
+        _twin.closed_loop(core._c, plant._c, sys.maxsize, 1, 1e-3, rec, cmd)
+    with pytest.raises(ValueError, match="too short"):
+        _twin.closed_loop(core._c, plant._c, 1, sys.maxsize, 1e-3, rec, cmd)
+    for bad in (bytearray(8 * 20 * 10), array("f", bytes(8 * 20 * 10)), array("q", bytes(8 * 20 * 10)),
+                memoryview(bytearray(8 * 20 * 10 + 1))[1:].cast("d")):               # not doubles; unaligned
+        with pytest.raises(TypeError, match="buffers of doubles"):
+            _twin.closed_loop(core._c, plant._c, 0, 1, 1e-3, bad, cmd)
+        with pytest.raises(TypeError, match="buffers of doubles"):
+            _twin.closed_loop(core._c, plant._c, 0, 1, 1e-3, rec, bad)
+    assert plant.t_s == 0.0 and all(v == 0.0 for v in rec)                         # nothing ran
+    _twin.closed_loop(core._c, plant._c, 0, 10, 1e-3, np.zeros(200), np.zeros(10))  # a float64 array is fine
+    assert plant.t_s > 0.0
+    from tools.sim import run
+    with pytest.raises(ValueError, match="_loop"):
+        run(load_scenario("bump"), CoreConfig(), _loop="C")
 
 
 def test_baselines_stay_pure_python_on_the_compiled_backend():

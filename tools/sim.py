@@ -193,6 +193,8 @@ def run(scenario: Scenario, core_cfg: CoreConfig, period_s: float = CONTROL_PERI
     the compiled backend, where the closed loop would otherwise run in one C call per progress report."""
     if not command_delay_s >= 0.0:
         raise ValueError("command_delay_s must be >= 0")
+    if _loop not in ("auto", "python"):
+        raise ValueError(f"_loop must be 'auto' or 'python', not {_loop!r}")
     backend = twin.select(backend, sys.stderr)
     sched = CommandSchedule()
     plant = twin.compile_plant(scenario.make_plant(), backend)
