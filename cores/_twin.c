@@ -1547,7 +1547,8 @@ static int is_double_buffer(const Py_buffer *b)
     const char *f = b->format;
     if (f == NULL || b->itemsize != (Py_ssize_t)sizeof(double)) return 0;
     if (f[0] == '@' || f[0] == '=' || (PY_LITTLE_ENDIAN && f[0] == '<')) f++;     /* native byte order */
-    return f[0] == 'd' && f[1] == '\0' && ((uintptr_t)b->buf % _Alignof(double)) == 0;
+    /* an empty array('d') exports CPython's 1-byte empty buffer: nothing is written through it */
+    return f[0] == 'd' && f[1] == '\0' && (b->len == 0 || ((uintptr_t)b->buf % _Alignof(double)) == 0);
 }
 
 static PyObject *m_closed_loop(PyObject *self, PyObject *const *args, Py_ssize_t nargs)

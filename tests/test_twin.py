@@ -346,6 +346,8 @@ def test_closed_loop_refuses_bad_arguments():
         with pytest.raises(TypeError, match="buffers of doubles"):
             _twin.closed_loop(core._c, plant._c, 0, 1, 1e-3, rec, bad)
     assert plant.t_s == 0.0 and all(v == 0.0 for v in rec)                         # nothing ran
+    _twin.closed_loop(core._c, plant._c, 0, 0, 1e-3, array("d"), array("d"))       # no periods: fine, empty
+    assert plant.t_s == 0.0
     _twin.closed_loop(core._c, plant._c, 0, 10, 1e-3, np.zeros(200), np.zeros(10))  # a float64 array is fine
     assert plant.t_s > 0.0
     from tools.sim import run
