@@ -1411,31 +1411,50 @@ static inline double damper_force(const PlantObject *p, double i, double zd, dou
 }
 
 /* measure() without noise: a cores.plant.Measurement */
-static PyObject *Plant_measure(PlantObject *p, PyObject *unused)
+/* the noise-free sample now: z_def, v_def, f_d, z_s, dz_s, i_meas (Measurement's order) */
+static void measure_values(const PlantObject *p, double *m)
 {
     double x1 = p->x[0], x2 = p->x[1], x3 = p->x[2], x4 = p->x[3];
     double zd = x1 - x3, vd = x2 - x4, ic, iff;
     currents(p, &ic, &iff);
-    PyObject *items[6] = {PyFloat_FromDouble(zd), PyFloat_FromDouble(vd),
-                          PyFloat_FromDouble(damper_force(p, iff, zd, vd)), PyFloat_FromDouble(x1),
-                          PyFloat_FromDouble(x2), PyFloat_FromDouble(ic)};
+    m[0] = zd; m[1] = vd; m[2] = damper_force(p, iff, zd, vd); m[3] = x1; m[4] = x2; m[5] = ic;
+}
+
+/* the Truth fields that are not states or parameters */
+typedef struct { double zr, dzr, zd, vd, f_mr, tyre, acc, ic; } TruthValues;
+
+static void truth_values(const PlantObject *p, TruthValues *t)
+{
+    double x1 = p->x[0], x2 = p->x[1], x3 = p->x[2], x4 = p->x[3];
+    double iff, dv[4];
+    road_at(p, p->t_s, &t->zr, &t->dzr);
+    t->zd = x1 - x3;
+    t->vd = x2 - x4;
+    currents(p, &t->ic, &iff);
+    t->tyre = p->kt * (x3 - t->zr) + p->bf * (x4 - t->dzr);
+    deriv(p, x1, x2, x3, x4, t->zr, t->dzr, iff, dv);
+    t->acc = dv[1];
+    t->f_mr = damper_force(p, iff, t->zd, t->vd);
+}
+
+static PyObject *Plant_measure(PlantObject *p, PyObject *unused)
+{
+    double m[6];
+    measure_values(p, m);
+    PyObject *items[6] = {PyFloat_FromDouble(m[0]), PyFloat_FromDouble(m[1]), PyFloat_FromDouble(m[2]),
+                          PyFloat_FromDouble(m[3]), PyFloat_FromDouble(m[4]), PyFloat_FromDouble(m[5])};
     return named(MeasurementType, items, 6);
 }
 
 static PyObject *Plant_truth(PlantObject *p, PyObject *unused)
 {
-    double x1 = p->x[0], x2 = p->x[1], x3 = p->x[2], x4 = p->x[3];
-    double zr, dzr, ic, iff, dv[4];
-    road_at(p, p->t_s, &zr, &dzr);
-    double zd = x1 - x3, vd = x2 - x4;
-    currents(p, &ic, &iff);
-    double tyre = p->kt * (x3 - zr) + p->bf * (x4 - dzr);
-    deriv(p, x1, x2, x3, x4, zr, dzr, iff, dv);
+    TruthValues t;
+    truth_values(p, &t);
     double dam[3] = {p->yI, p->c0, p->k0};
-    PyObject *items[12] = {PyFloat_FromDouble(p->t_s), tuple_of(p->x, 4), PyFloat_FromDouble(zr),
-                           PyFloat_FromDouble(dzr), PyFloat_FromDouble(zd), PyFloat_FromDouble(vd),
-                           PyFloat_FromDouble(damper_force(p, iff, zd, vd)), PyFloat_FromDouble(tyre),
-                           PyFloat_FromDouble(dv[1]), PyFloat_FromDouble(ic), PyFloat_FromDouble(p->i_cmd),
+    PyObject *items[12] = {PyFloat_FromDouble(p->t_s), tuple_of(p->x, 4), PyFloat_FromDouble(t.zr),
+                           PyFloat_FromDouble(t.dzr), PyFloat_FromDouble(t.zd), PyFloat_FromDouble(t.vd),
+                           PyFloat_FromDouble(t.f_mr), PyFloat_FromDouble(t.tyre),
+                           PyFloat_FromDouble(t.acc), PyFloat_FromDouble(t.ic), PyFloat_FromDouble(p->i_cmd),
                            tuple_of(dam, 3)};
     return named(TruthType, items, 12);
 }
@@ -1530,18 +1549,10 @@ static PyObject *m_sym4(PyObject *self, PyObject *args)
     return PyFloat_FromDouble(sym4_min_eig(a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7], a[8], a[9]));
 }
 
-/* set_types(StepResult, Measurement, Truth, detmath_module) */
 /* ------------------------------------------------------------------ tools.sim.run: the closed loop */
 
 #define SIM_REC_COLS 20     /* tools.sim.REC_COLS: the row run() records per period */
 
-/* closed_loop(core, plant, k0, count, period_s, rec, cmds): periods k0 .. k0+count-1 of tools.sim.run's
- * loop without a wire, a force law, sensor noise or a command delay, as that loop runs them on the
- * compiled objects (m = plant.measure(); r = core.step(period_s, m); tr = plant.truth(); the row;
- * plant.advance(period_s, r.current_a)) with the same C functions in the same order, but without the
- * Measurement, StepResult and Truth objects in between: row k of `rec` (a writable buffer of doubles,
- * SIM_REC_COLS a row) and cmds[k] (the command) are written. A core step's exception is raised as the
- * step raised it; the rows before it are written. */
 static int is_double_buffer(const Py_buffer *b)
 {
     const char *f = b->format;
@@ -1551,6 +1562,14 @@ static int is_double_buffer(const Py_buffer *b)
     return f[0] == 'd' && f[1] == '\0' && (b->len == 0 || ((uintptr_t)b->buf % _Alignof(double)) == 0);
 }
 
+/* closed_loop(core, plant, k0, count, period_s, rec, cmds): periods k0 .. k0+count-1 of tools.sim.run's
+ * loop without a wire, a force law, sensor noise or a command delay, as that loop runs them on the
+ * compiled objects (m = plant.measure(); r = core.step(period_s, m); tr = plant.truth(); the row;
+ * plant.advance(period_s, r.current_a)) with the functions those methods call (measure_values,
+ * core_compute, truth_values, plant_span + plant_end_period), in the same order, but without the
+ * Measurement, StepResult and Truth objects in between: row k of `rec` (a writable buffer of doubles,
+ * SIM_REC_COLS a row) and cmds[k] (the command) are written. A core step's exception is raised as the
+ * step raised it; the rows before it are written. */
 static PyObject *m_closed_loop(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
     if (nargs != 7) {
@@ -1589,25 +1608,15 @@ static PyObject *m_closed_loop(PyObject *self, PyObject *const *args, Py_ssize_t
     }
     double *rec = (double *)rb.buf + k0 * SIM_REC_COLS, *cmds = (double *)cb.buf + k0;
     for (Py_ssize_t k = 0; k < count; k++) {
-        /* plant.measure(): Plant_measure's values */
-        double x1 = p->x[0], x2 = p->x[1], x3 = p->x[2], x4 = p->x[3];
-        double zd = x1 - x3, vd = x2 - x4, ic, iff;
-        currents(p, &ic, &iff);
-        double m[6] = {zd, vd, damper_force(p, iff, zd, vd), x1, x2, ic};
-        /* core.step(period_s, m) */
+        double m[6];
+        measure_values(p, m);                                  /* plant.measure() */
         CoreOut o;
-        if (core_compute(c, dt, m, 0, &o) < 0) goto done;
-        /* plant.truth(): Plant_truth's values */
-        double zr, dzr, dv[4];
-        road_at(p, p->t_s, &zr, &dzr);
-        zd = p->x[0] - p->x[2];
-        vd = p->x[1] - p->x[3];
-        currents(p, &ic, &iff);
-        double tyre = p->kt * (p->x[2] - zr) + p->bf * (p->x[3] - dzr);
-        deriv(p, p->x[0], p->x[1], p->x[2], p->x[3], zr, dzr, iff, dv);
+        if (core_compute(c, dt, m, 0, &o) < 0) goto done;      /* core.step(period_s, m) */
+        TruthValues t;
+        truth_values(p, &t);                                   /* plant.truth() */
         double *r = rec + k * SIM_REC_COLS;
-        r[0] = p->t_s; r[1] = p->x[0]; r[2] = dv[1]; r[3] = zd; r[4] = vd; r[5] = damper_force(p, iff, zd, vd);
-        r[6] = tyre; r[7] = zr; r[8] = ic; r[9] = p->x[1];
+        r[0] = p->t_s; r[1] = p->x[0]; r[2] = t.acc; r[3] = t.zd; r[4] = t.vd; r[5] = t.f_mr;
+        r[6] = t.tyre; r[7] = t.zr; r[8] = t.ic; r[9] = p->x[1];
         r[10] = p->yI; r[11] = p->c0; r[12] = p->k0;
         r[13] = o.theta[0]; r[14] = o.theta[1]; r[15] = o.theta[2];
         r[16] = o.W[0]; r[17] = o.W[1]; r[18] = o.W[2]; r[19] = o.W[3];     /* NaN without a W (baselines) */
@@ -1623,6 +1632,7 @@ done:
     return ret;
 }
 
+/* set_types(StepResult, Measurement, Truth, detmath_module) */
 static PyObject *m_set_types(PyObject *self, PyObject *args)
 {
     PyObject *sr, *me, *tr, *dm;

@@ -230,31 +230,32 @@ def run(scenario: Scenario, core_cfg: CoreConfig, period_s: float = CONTROL_PERI
             if progress is not None and (k - 1) % report_every == 0:
                 progress((k - 1) / n)
         commands = cmd.tolist()
-    for k in range(n if loop is None else 0):
-        m = plant.measure()
-        if wire is not None:
-            m = wire(m)
-        r = core.step(period_s, m)
-        tr = plant.truth()
-        x = tr.x
-        ext((tr.t_s, x[0], tr.ddz_s_mps2, tr.z_def_m, tr.v_def_mps, tr.f_mr_n, tr.tyre_load_n, tr.z_r_m,
-             tr.current_applied_a, x[1]))
-        ext(tr.damper)
-        ext(r.theta)
-        ext(r.W or no_w)
-        if force_law:
-            f_star[k] = core.law.force_demand_n
-        i_cmd = r.current_a if wire is None else wire.command(r.current_a)
-        commands.append(i_cmd)
-        if direct:
-            plant.advance(period_s, float(i_cmd))
-        else:
-            t_k = plant.t_s
-            sched.push(t_k + command_delay_s, i_cmd)
-            segs, _ = sched.segments(t_k, period_s)
-            plant.advance_segments(period_s, segs)
-        if progress is not None and k % report_every == 0:
-            progress(k / n)
+    else:
+        for k in range(n):
+            m = plant.measure()
+            if wire is not None:
+                m = wire(m)
+            r = core.step(period_s, m)
+            tr = plant.truth()
+            x = tr.x
+            ext((tr.t_s, x[0], tr.ddz_s_mps2, tr.z_def_m, tr.v_def_mps, tr.f_mr_n, tr.tyre_load_n, tr.z_r_m,
+                 tr.current_applied_a, x[1]))
+            ext(tr.damper)
+            ext(r.theta)
+            ext(r.W or no_w)
+            if force_law:
+                f_star[k] = core.law.force_demand_n
+            i_cmd = r.current_a if wire is None else wire.command(r.current_a)
+            commands.append(i_cmd)
+            if direct:
+                plant.advance(period_s, float(i_cmd))
+            else:
+                t_k = plant.t_s
+                sched.push(t_k + command_delay_s, i_cmd)
+                segs, _ = sched.segments(t_k, period_s)
+                plant.advance_segments(period_s, segs)
+            if progress is not None and k % report_every == 0:
+                progress(k / n)
     wall = time.perf_counter() - t0
     a = np.frombuffer(rec, dtype=float).reshape(n, REC_COLS)
     col = [np.ascontiguousarray(a[:, j]) for j in range(10)]
