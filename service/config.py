@@ -6,7 +6,7 @@ does. `core_config(cfg)` builds the core's frozen dataclasses from a loaded `Con
 """
 from __future__ import annotations
 
-from mrd.config import Config, Param, Schema
+from mrd.config import Check, Config, Param, Schema
 from mrd.params import PAPER
 from daemon_shell.runs import daemon_checks, daemon_params
 from mrd.wire import limits
@@ -112,6 +112,10 @@ PARAMS = [
           "(or the safe state) restarts the filters from the next sample", min=0.1, max=1e6),
     Param("timing.status_rate_hz", float, 50.0, "Hz", "ControllerStatus frame rate (at least the DBC's cycle "
           "rate of ControllerStatus, at most 100 Hz)", min=1.0, max=100.0),
+    Param("timing.housekeeping_hold_us", float, 250.0, "us", "after a sample's first frame, housekeeping (safe-state "
+          "timer, fallback and status frames, sd_notify, GC) waits up to this long for its second frame, since the "
+          "command waits for that frame too (docs/timing.md); less than the period. 0: housekeeping in every loop "
+          "turn (the behaviour of logs from before this key)", min=0.0, max=100000.0),
     Param("safety.sample_timeout_ms", float, 5.0, "ms", "no valid sample for this long: safe state", min=1.0, max=10000.0),
     Param("safety.max_sample_age_ms", float, 0.0, "ms", "a sample whose first frame reached the interface longer "
           "ago than this when it is complete is stale: rejected and counted, no step. 0: no check. About 3 periods "
@@ -135,6 +139,13 @@ PARAMS = [
           min=0.0, max=3600.0),
 ]
 
+def _hold_within_period(hold_us: float, period_ms: float) -> str | None:
+    if hold_us >= period_ms * 1e3:
+        return (f"is not shorter than the period (timing.period_ms = {period_ms:g} ms): housekeeping would never run "
+                f"while samples flow; set it below {period_ms * 1e3:g} us (default 250), or 0")
+    return None
+
+
 # bounds the DBC sets (checked at load, exit 2): currents the wire carries, the status cycle, timeouts
 CHECKS = [
     *(limits.within_signal(k, "CurrentCommand", "CurrentRequest") for k in (
@@ -142,6 +153,7 @@ CHECKS = [
     limits.rate_not_slower_than_cycle("timing.status_rate_hz", "ControllerStatus", 100.0),
     limits.timeout_covers_cycles("safety.sample_timeout_ms", "DamperSensors"),
     *daemon_checks(),
+    Check(("timing.housekeeping_hold_us", "timing.period_ms"), _hold_within_period),
 ]
 
 SCHEMA = Schema(PARAMS, name="controller", checks=CHECKS)
@@ -150,10 +162,14 @@ SCHEMA = Schema(PARAMS, name="controller", checks=CHECKS)
 # Keys renamed since logs were first written: replay maps an old log's configuration onto today's schema
 # (openpilot's migration idea, one small rule each).
 RENAMED_KEYS = {"controller.passive_current_a": "passive.current_a"}
+# Keys added since logs were first written, with the value that behaves as the daemon did before the key:
+# a log whose configuration lacks one replays with that value.
+ADDED_KEYS = {"timing.housekeeping_hold_us": 0.0}
 
 
 def migrate_logged_config(d: dict) -> dict:
-    """A logged (nested) configuration with renamed keys moved to their current names."""
+    """A logged (nested) configuration with renamed keys moved to their current names and added keys set to
+    the value that reproduces the logged daemon (`ADDED_KEYS`)."""
     import copy
 
     d = copy.deepcopy(d)
@@ -165,6 +181,10 @@ def migrate_logged_config(d: dict) -> dict:
             d.setdefault(n_sec, {})[n_key] = sec.pop(o_key)
             if not sec:
                 d.pop(o_sec)
+    for key, value in ADDED_KEYS.items():
+        sec, name = key.split(".", 1)
+        if not isinstance(d.get(sec), dict) or name not in d[sec]:
+            d.setdefault(sec, {})[name] = value
     return d
 
 

@@ -13,7 +13,11 @@ one CurrentCommand that echoes the sample counter. Around that:
 
 The loop's phases (`run()` below): receive -> on_sample (core step, command, log) -> periodic
 (safe-state timer, status, watchdog, rotation). Only the receive phase blocks, and only until the next
-periodic deadline. Each phase is timed (`PHASES`; p50/p99/max in the exit summary under `phases_us`):
+periodic deadline. A sample is two frames, and its command waits for both, so between its halves the loop
+does nothing that can wait (docs/timing.md, "The sample's critical path"): the received frames' /can/rx
+records are held and written with the sample's own records after the command is sent (`LogPort`: in the
+same order and with the same log times as if written at once), and `periodic` holds off for at most
+`timing.housekeeping_hold_us` after a first half arrived (`housekeeping_held`). Each phase is timed (`PHASES`; p50/p99/max in the exit summary under `phases_us`):
 receive is the time a frame waited between the interface's receive stamp and Python's recv() return.
 
 Time base: a sample's time is the interface's receive stamp of its first frame (`mrd.timing.RxClock`;
@@ -68,6 +72,7 @@ MAX_ERROR_STREAK = 1000          # loop turns in a row whose phases all raised: 
 RECV_ERROR_STREAK = 100          # receive errors in a row before the loop backs off (a dead socket)
 REJECTED_RX_LOG_PER_S = 200      # /can/rx records of rejected frames per second (the digest counts all)
 DIGEST_PERIOD_NS = 1_000_000_000
+LOG_HELD_MAX = 64                # received frames held back from the log at most (then written at once)
 PHASES = ("receive", "decode", "step", "encode", "send", "log", "housekeeping")
 P_RECEIVE, P_DECODE, P_STEP, P_ENCODE, P_SEND, P_LOG, P_HOUSEKEEPING = range(len(PHASES))
 
@@ -111,6 +116,44 @@ class Counters:
     foreign_sender_frames: int = 0
     internal_errors: int = 0
     rx_log_skipped: int = 0
+    held_turns: int = 0              # loop turns whose housekeeping waited for a sample's second half
+
+
+class LogPort:
+    """The daemon's log sink, with the /can/rx records of received frames held back until the next write.
+
+    `hold(msg, log_time_ns)` keeps a received frame's record; any `write` first writes the held ones, so the
+    log gets the same records in the same order with the same log times as if each had been written when
+    its frame arrived, only later: a sample's two frames are written after its command is on the bus,
+    not between the two frames. `flush()` writes them now (the loop's housekeeping and shutdown call it).
+    Everything else is the sink's (`__getattr__`)."""
+
+    __slots__ = ("sink", "held")
+
+    def __init__(self, sink) -> None:
+        self.sink = sink
+        self.held: list = []
+
+    def hold(self, msg, log_time_ns: int) -> None:
+        self.held.append((msg, log_time_ns))
+        if len(self.held) >= LOG_HELD_MAX:
+            self.flush()
+
+    def flush(self) -> None:
+        held = self.held
+        if held:
+            self.held = []
+            w = self.sink.write
+            for msg, t in held:
+                w("/can/rx", msg, t)
+
+    def write(self, topic: str, msg, log_time_ns: int | None = None, lossy: bool = False) -> bool:
+        if self.held:
+            self.flush()
+        return self.sink.write(topic, msg, log_time_ns, lossy)
+
+    def __getattr__(self, name: str):
+        return getattr(self.sink, name)
 
 
 class ControllerDaemon(StatusReports):
@@ -150,7 +193,7 @@ class ControllerDaemon(StatusReports):
         self.bus_gone = False
         self.next_reopen_ns = 0
         self.prev_tx_errors = 0
-        self.log = log_sink
+        self.log = LogPort(log_sink) if log_sink is not None else None
         self.log_frames = bool(cfg["log.frames"]) and log_sink is not None
         self.log_compact = cfg["log.record"] == "compact"
         self.notifier = notifier or Notifier(None)
@@ -159,6 +202,8 @@ class ControllerDaemon(StatusReports):
         self.sample_clock = SampleClock(self.dt_s)     # dt per step from the sample counters
         self.jumps_at_step = 0                         # counter-jump rejections seen at the last step
         self.period_ns = int(round(cfg["timing.period_ms"] * 1e6))
+        self.hold_ns = int(round(cfg["timing.housekeeping_hold_us"] * 1e3))
+        self.half_turn_ns: int | None = None        # turn time of a sample's first half, while it waits
         self.timeout_ns = int(round(cfg["safety.sample_timeout_ms"] * 1e6))
         self.status_period_ns = int(round(1e9 / cfg["timing.status_rate_hz"]))
         self.fallback_a = cfg["safety.fallback_current_a"]
@@ -244,12 +289,14 @@ class ControllerDaemon(StatusReports):
         r = self.assembler.feed(msg.arbitration_id, msg.data, msg.is_extended_id, msg.dlc)
         if r is None:                                 # first frame of a sample, waiting for its partner
             self.first_rx_ns = t_if
+            self.half_turn_ns = t_rx_ns
             self.log_rx(msg, False)
             ph.add(P_DECODE, clock() - t_rx_ns)
             return
         if type(r) is not Sample:
             if r.reason == "incomplete_sample":       # this frame now waits as the first half
                 self.first_rx_ns = t_if
+                self.half_turn_ns = t_rx_ns
             ph.add(P_DECODE, clock() - t_rx_ns)
             self.counters.rejected += 1
             if r.reason == "unknown_id":
@@ -259,6 +306,7 @@ class ControllerDaemon(StatusReports):
             if r.reason != "malformed":
                 self.log_rx(msg, not incomplete)
             return
+        self.half_turn_ns = None
         self.log_rx(msg, False)
         stuck = self.stuck.check(r)
         t_dec = clock()
@@ -296,12 +344,14 @@ class ControllerDaemon(StatusReports):
         self.on_sample(r, t_sample)
 
     def log_rx(self, msg, rejected: bool) -> None:
-        """The /can/rx record of a received frame. Rejected frames: at most REJECTED_RX_LOG_PER_S a
-        second and at low priority (the log drops them first when its queue fills)."""
+        """The /can/rx record of a received frame. Accepted frames: held (`LogPort.hold`), written before
+        whatever the loop writes next, so a sample's frames are written after its command went out.
+        Rejected frames: at most REJECTED_RX_LOG_PER_S a second and at low priority (the log drops them
+        first when its queue fills)."""
         if not self.log_frames:
             return
         if not rejected:
-            self.log.write("/can/rx", msg, self.log_time())
+            self.log.hold(msg, self.log_time())
             return
         now = self.turn_ns
         if now - self.rx_log_window_ns >= 1_000_000_000:
@@ -436,10 +486,31 @@ class ControllerDaemon(StatusReports):
         self.rl.warning("foreign", "another node sends our IDs: %d frames so far (first: %s)", n, first)
         self.event("warning", "bus", "foreign_sender", f"{n} frames with our IDs from another sender; first: {first}")
 
+    def housekeeping_held(self, now: int) -> bool:
+        """True while a sample's first half waits for its second half, for at most `hold_ns` after it
+        was handled: the sample's command waits for that frame, so housekeeping waits too.
+
+        A function of the handled frames and the clock alone, so the whole-daemon replay
+        (tools/daemon_replay.py), which runs the same frames at their logged times, holds off in the
+        same turns, and a held turn changes nothing."""
+        half = self.half_turn_ns
+        if half is None:
+            return False
+        if now - half < self.hold_ns:
+            self.counters.held_turns += 1
+            return True
+        self.half_turn_ns = None
+        return False
+
     def periodic(self, now: int) -> None:
-        """Safe-state timer, status frames, sd_notify, GC in slack time."""
+        """Safe-state timer, status frames, sd_notify, GC in slack time; nothing while held
+        (`housekeeping_held`)."""
+        if self.housekeeping_held(now):
+            return
         S = self.S
         self.turn_ns = now
+        if self.log is not None:
+            self.log.flush()
         self.check_timeout(now)
         self.check_bus(now)
         self.check_foreign()
@@ -479,6 +550,8 @@ class ControllerDaemon(StatusReports):
 
     def next_deadline(self) -> int:
         d = min(self.next_status_ns, self.next_notify_ns)
+        if self.half_turn_ns is not None:               # the end of a hold (`housekeeping_held`)
+            d = min(d, self.half_turn_ns + self.hold_ns)
         if self.state == self.S.SAFE:
             d = min(d, self.next_safe_ns)
         else:
@@ -587,6 +660,8 @@ class ControllerDaemon(StatusReports):
     def shutdown(self) -> dict:
         """Send the fallback current, a Stopping status, and return the run summary."""
         self.turn_ns = self.clock()
+        if self.log is not None:
+            self.log.flush()
         self.notifier.stopping()
         self.set_state(self.S.STOPPING, "stop requested" if self.fatal is None else f"fatal: {self.fatal}")
         fid, data = self.codec.encode_command(self.fallback_a, self.MODE_FALLBACK, self.last_counter)

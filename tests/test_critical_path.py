@@ -1,0 +1,241 @@
+"""The sample's critical path (issue 13, docs/timing.md): between a sample's two frames the controller does
+only what its command needs. Housekeeping waits up to `timing.housekeeping_hold_us` for the second half, and
+the received frames' /can/rx records are held and written after the command, in the same order and with
+the same log times as if written at once. Deterministic: injected clock, scripted frames, no sockets.
+"""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import can
+import pytest
+
+from mrd.wire.codec import Codec
+from service.config import SCHEMA, migrate_logged_config
+from service.daemon import ControllerDaemon
+
+from _fakebus import frames_of_sample, smooth_sample
+
+US = 1_000
+sys.path.insert(0, str(Path(__file__).parent / "golden"))      # regenerate.py: the golden runs' recipe
+
+
+class _Trace:
+    """One ordered record of what the daemon did: ("send", frame id) and ("log", topic, log time)."""
+
+    def __init__(self):
+        self.events: list[tuple] = []
+
+
+class _Bus:
+    def __init__(self, trace: _Trace):
+        self.trace, self.sent = trace, []
+
+    def send(self, msg, timeout=None):
+        self.sent.append(msg)
+        self.trace.events.append(("send", msg.arbitration_id))
+
+    def recv(self, timeout=None):
+        return None
+
+
+class _Sink:
+    failing = False
+    dropped = 0
+    paths = [Path("trace.mcap")]
+
+    def __init__(self, trace: _Trace):
+        self.trace = trace
+
+    def write(self, topic, msg, log_time_ns=None, lossy=False):
+        self.trace.events.append(("log", topic, log_time_ns))
+        return True
+
+    def stats(self):
+        from types import SimpleNamespace
+        return SimpleNamespace(error=None, path="trace.mcap", written=0, dropped=0, dropped_lossy=0, failures=0,
+                               resumed=0)
+
+
+def _daemon(hold_us: float = 250.0, log: bool = True):
+    trace = _Trace()
+    now = [1_000_000_000]
+    codec = Codec()
+    cfg = SCHEMA.load(None, [f"timing.housekeeping_hold_us={hold_us}"])
+    d = ControllerDaemon(cfg, _Bus(trace), codec, _Sink(trace) if log else None, clock=lambda: now[0],
+                         wall=lambda: now[0])
+    return d, codec, now, trace
+
+
+def _frames(codec, k):
+    return frames_of_sample(codec, smooth_sample(k))
+
+
+def _feed(d, now, msg, t):
+    now[0] = t
+    msg.timestamp = t / 1e9
+    d.check_timeout(t)
+    d.on_frame(msg, t)
+
+
+def _warm_up(d, codec, now, n=5):
+    """n samples 1 ms apart, each with its loop turns, as run() does."""
+    t = now[0]
+    for k in range(n):
+        t += 1_000 * US
+        a, b = _frames(codec, k)
+        _feed(d, now, a, t)
+        d.periodic(t)
+        _feed(d, now, b, t + 20 * US)
+        d.periodic(t + 20 * US)
+    return t + 20 * US
+
+
+def _status_sends(d, codec):
+    return sum(1 for m in d.bus.sent if m.arbitration_id == codec.CONTROLLER_STATUS_ID)
+
+
+def test_a_status_frame_due_between_the_halves_waits_for_the_command():
+    d, codec, now, trace = _daemon()
+    t = _warm_up(d, codec, now)
+    assert d.state == d.S.RUNNING
+    d.next_status_ns = t + 500 * US                     # the status frame is due between the next halves
+    a, b = _frames(codec, 5)
+    t1 = t + 490 * US
+    _feed(d, now, a, t1)
+    n0 = _status_sends(d, codec)
+    d.periodic(t1 + 20 * US)                            # due, but the sample's second half is on its way
+    assert _status_sends(d, codec) == n0
+    assert d.counters.held_turns >= 1
+    assert d.next_deadline() <= t1 + 250 * US           # the loop wakes when the hold ends
+    _feed(d, now, b, t1 + 40 * US)
+    sent = [m.arbitration_id for m in d.bus.sent]
+    assert sent[-1] == codec.CURRENT_COMMAND_ID         # the command went out first
+    d.periodic(t1 + 45 * US)
+    assert _status_sends(d, codec) == n0 + 1            # then the status frame, in the same loop turn
+
+
+def test_the_hold_ends_after_housekeeping_hold_us_when_no_second_half_comes():
+    d, codec, now, _ = _daemon(hold_us=250.0)
+    t = _warm_up(d, codec, now)
+    d.next_status_ns = t + 100 * US
+    a, _b = _frames(codec, 5)
+    t1 = t + 200 * US
+    _feed(d, now, a, t1)
+    n0 = _status_sends(d, codec)
+    d.periodic(t1 + 249 * US)
+    assert _status_sends(d, codec) == n0
+    d.periodic(t1 + 250 * US)                           # the hold is over: housekeeping runs
+    assert _status_sends(d, codec) == n0 + 1
+    assert d.half_turn_ns is None
+    assert d.next_deadline() > t1 + 250 * US            # no wake-up left over from the hold
+
+
+def test_hold_zero_runs_housekeeping_in_every_turn_as_before():
+    d, codec, now, _ = _daemon(hold_us=0.0)
+    t = _warm_up(d, codec, now)
+    d.next_status_ns = t + 100 * US
+    a, _b = _frames(codec, 5)
+    _feed(d, now, a, t + 200 * US)
+    n0 = _status_sends(d, codec)
+    d.periodic(t + 201 * US)
+    assert _status_sends(d, codec) == n0 + 1
+    assert d.counters.held_turns == 0
+
+
+def test_the_safe_state_fallback_waits_too_but_at_most_the_hold():
+    d, codec, now, _ = _daemon()
+    t = now[0] + 10_000 * US                            # no sample yet: the safe state, fallback at 1 kHz
+    d.periodic(t)
+    assert d.state == d.S.SAFE
+    n0 = len(d.bus.sent)
+    a, _b = _frames(codec, 0)
+    _feed(d, now, a, t + 1_000 * US)
+    d.periodic(t + 1_100 * US)                          # a fallback is due, the half waits
+    assert len(d.bus.sent) == n0
+    d.periodic(t + 1_250 * US)
+    assert len(d.bus.sent) == n0 + 1
+    assert d.bus.sent[-1].arbitration_id == codec.CURRENT_COMMAND_ID
+
+
+def test_received_frames_are_logged_after_the_command_with_their_own_times():
+    d, codec, now, trace = _daemon()
+    t = _warm_up(d, codec, now)
+    trace.events.clear()
+    a, b = _frames(codec, 5)
+    t1, t2 = t + 1_000 * US, t + 1_020 * US
+    _feed(d, now, a, t1)
+    d.periodic(t1 + 5 * US)
+    assert trace.events == []                           # nothing written between the halves
+    _feed(d, now, b, t2)
+    off = d.log_offset_ns
+    send = trace.events.index(("send", codec.CURRENT_COMMAND_ID))
+    logs = [e for e in trace.events if e[0] == "log"]
+    # the command is on the bus before either frame's record is written...
+    assert send == 0 and trace.events[1:3] == [("log", "/can/rx", t1 + off), ("log", "/can/rx", t2 + off)]
+    # ...and the log holds what an immediate write gave: the two frames at their turn times, then the
+    # command and the step record at the send time
+    assert [e[1] for e in logs] == ["/can/rx", "/can/rx", "/can/tx", "/controller/step_compact"]
+    assert logs[2][2] == logs[3][2] >= t2 + off
+
+
+def test_a_rejected_frame_after_a_held_half_keeps_the_log_order():
+    """A frame rejected between the halves (unknown ID) is written at once, low priority: the held first
+    half is written before it, so the file order is the arrival order."""
+    d, codec, now, trace = _daemon()
+    t = _warm_up(d, codec, now)
+    trace.events.clear()
+    a, _b = _frames(codec, 5)
+    _feed(d, now, a, t + 1_000 * US)
+    junk = can.Message(arbitration_id=0x7F0, data=bytes(8), is_extended_id=False)
+    _feed(d, now, junk, t + 1_010 * US)
+    off = d.log_offset_ns
+    rx = [e for e in trace.events if e[:2] == ("log", "/can/rx")]
+    assert rx == [("log", "/can/rx", t + 1_000 * US + off), ("log", "/can/rx", t + 1_010 * US + off)]
+
+
+def test_held_frames_are_written_at_shutdown():
+    d, codec, now, trace = _daemon()
+    t = _warm_up(d, codec, now)
+    a, _b = _frames(codec, 5)
+    _feed(d, now, a, t + 1_000 * US)
+    trace.events.clear()
+    d.shutdown()
+    assert trace.events[0] == ("log", "/can/rx", t + 1_000 * US + d.log_offset_ns)
+
+
+def test_the_hold_must_be_shorter_than_the_period():
+    from mrd.config import ConfigError
+    with pytest.raises(ConfigError, match="not shorter than the period"):
+        SCHEMA.load(None, ["timing.housekeeping_hold_us=1000"])
+    assert SCHEMA.load(None, ["timing.housekeeping_hold_us=900"])["timing.housekeeping_hold_us"] == 900.0
+    with pytest.raises(ConfigError, match="not shorter than the period"):
+        SCHEMA.load(None, ["timing.period_ms=0.2", "timing.housekeeping_hold_us=250"])
+
+
+def test_a_log_from_before_the_hold_replays_without_it():
+    old = SCHEMA.defaults().as_dict()
+    del old["timing"]["housekeeping_hold_us"]
+    assert SCHEMA.load_dict(migrate_logged_config(old))["timing.housekeeping_hold_us"] == 0.0
+    new = SCHEMA.defaults().as_dict()
+    assert SCHEMA.load_dict(migrate_logged_config(new))["timing.housekeeping_hold_us"] == 250.0
+
+
+def test_a_fresh_faults_run_with_the_hold_replays_through_the_whole_daemon(tmp_path):
+    """Every fault kind (dropped, corrupted, delayed frames, silences: first halves that never complete)
+    with the hold on: the whole-daemon replay, which runs periodic at the logged times, reproduces every
+    command, status frame, step and counter."""
+    from tools import daemon_replay as dr
+    from regenerate import FAULTS_PLANT, FAULTS_SCENARIO, lockstep_run
+
+    ctrl, _, _ = lockstep_run(tmp_path, 0.6, scenario=str(FAULTS_SCENARIO), plant_log=False,
+                              plant_overrides=FAULTS_PLANT)
+    res = dr.daemon_replay(ctrl)
+    assert res.ok, res.first.text() if res.first else res.differing
+    assert all(res.outputs[k] > 0 for k in dr.KINDS), res.outputs
+    from mrd.log.reader import iter_messages
+    last = {}
+    for m in iter_messages(ctrl, ["/controller/status"]):
+        last = m[2]["counters"]
+    assert last["held_turns"] > 0 and last["safe_entries"] > 0 and last["rejected"] > 0
