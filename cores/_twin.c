@@ -1655,6 +1655,314 @@ static PyObject *m_set_types(PyObject *self, PyObject *args)
     Py_RETURN_NONE;
 }
 
+/* ------------------------------------------------------------------ cores.plausibility: the sample checks */
+
+/* StuckDetector.check and RateCheck.check, the controller's checks between a complete sample and its step.
+ * Same order of operations as the reference: the velocity histories are rings read oldest first, max/min
+ * keep the first of equal values and skip NaN the way Python's max()/min() do (a later item replaces the
+ * best only if it compares greater/less), the displacement rule sums left to right from 0.0. */
+
+enum { STUCK_FORCE = 0, STUCK_DISPLACEMENT = 1 };
+static const char *STUCK_SIGNALS[3] = {"f_d_n", "z_def_m", "z_s_m"};
+static const int STUCK_KIND[3] = {STUCK_FORCE, STUCK_DISPLACEMENT, STUCK_DISPLACEMENT};
+static const int STUCK_VEL[3] = {0, 0, 1};              /* 0: v_def_mps, 1: dz_s_mps */
+static PyObject *STUCK_NAMES[3];
+
+typedef struct {
+    PyObject_HEAD
+    long long window;
+    double motion_mps, travel_m, period_s;
+    double *hist[2];                /* velocity rings (v_def_mps, dz_s_mps), `window` entries each */
+    long long n, head;              /* entries held, index of the oldest */
+    int has_last[3], latched[3];
+    double last[3];
+    long long same[3];
+    long long rejected;
+} StuckObject;
+
+static void Stuck_clear(StuckObject *s)
+{
+    s->n = s->head = 0;
+    for (int j = 0; j < 3; j++) { s->has_last[j] = 0; s->latched[j] = 0; s->last[j] = 0.0; s->same[j] = 0; }
+    s->rejected = 0;
+}
+
+static int Stuck_init(StuckObject *s, PyObject *args, PyObject *kw)
+{
+    static char *names[] = {"window", "motion_mps", "travel_m", "period_s", NULL};
+    long long window = 20;
+    double motion = 0.01, travel = 2e-4, period = 1e-3;
+    if (!PyArg_ParseTupleAndKeywords(args, kw, "|Lddd", names, &window, &motion, &travel, &period)) return -1;
+    if (window < 2) {
+        PyErr_SetString(PyExc_ValueError, "stuck-sensor window must be >= 2 samples");
+        return -1;
+    }
+    if (window > 100000000) {
+        PyErr_SetString(PyExc_ValueError, "stuck-sensor window too large for the compiled twin");
+        return -1;
+    }
+    PyMem_Free(s->hist[0]);
+    PyMem_Free(s->hist[1]);
+    s->hist[0] = PyMem_Malloc(sizeof(double) * (size_t)window);
+    s->hist[1] = PyMem_Malloc(sizeof(double) * (size_t)window);
+    if (s->hist[0] == NULL || s->hist[1] == NULL) { PyErr_NoMemory(); return -1; }
+    s->window = window;
+    s->motion_mps = motion;
+    s->travel_m = travel;
+    s->period_s = period;
+    Stuck_clear(s);
+    return 0;
+}
+
+static void Stuck_dealloc(StuckObject *s)
+{
+    PyMem_Free(s->hist[0]);
+    PyMem_Free(s->hist[1]);
+    Py_TYPE(s)->tp_free((PyObject *)s);
+}
+
+static PyObject *Stuck_check(StuckObject *s, PyObject *sample)
+{
+    if (s->hist[0] == NULL) { PyErr_SetString(PyExc_RuntimeError, "StuckDetector not initialised"); return NULL; }
+    double vel[2], x[3];
+    if (get_double(sample, "v_def_mps", &vel[0]) < 0 || get_double(sample, "dz_s_mps", &vel[1]) < 0) return NULL;
+    for (int j = 0; j < 3; j++)
+        if (get_double(sample, STUCK_SIGNALS[j], &x[j]) < 0) return NULL;
+    /* deque(maxlen=window).append: the oldest goes when full */
+    long long w = s->window;
+    if (s->n < w) {
+        long long i = (s->head + s->n) % w;
+        s->hist[0][i] = vel[0];
+        s->hist[1][i] = vel[1];
+        s->n++;
+    } else {
+        s->hist[0][s->head] = vel[0];
+        s->hist[1][s->head] = vel[1];
+        s->head = (s->head + 1) % w;
+    }
+    int full = s->n == w;
+    int stuck = -1;
+    for (int j = 0; j < 3; j++) {
+        if (s->has_last[j] && x[j] == s->last[j]) {
+            s->same[j]++;
+        } else {
+            s->same[j] = 0;
+            s->last[j] = x[j];
+            s->has_last[j] = 1;
+            s->latched[j] = 0;
+        }
+        if (s->latched[j]) {
+            if (stuck < 0) stuck = j;
+            continue;
+        }
+        if (stuck >= 0 || !full || s->same[j] < w) continue;
+        const double *h = s->hist[STUCK_VEL[j]];
+        int moved;
+        if (STUCK_KIND[j] == STUCK_FORCE) {
+            double mx = h[s->head], mn = h[s->head];
+            for (long long k = 1; k < w; k++) {
+                double v = h[(s->head + k) % w];
+                if (v > mx) mx = v;
+                if (v < mn) mn = v;
+            }
+            moved = mx - mn > s->motion_mps;
+        } else {
+            double total = 0.0;
+            for (long long k = 0; k < w; k++) total += h[(s->head + k) % w];
+            moved = fabs(total) * s->period_s > s->travel_m;
+        }
+        if (moved) {
+            stuck = j;
+            s->latched[j] = 1;
+        }
+    }
+    if (stuck < 0) Py_RETURN_NONE;
+    s->rejected++;
+    Py_INCREF(STUCK_NAMES[stuck]);
+    return STUCK_NAMES[stuck];
+}
+
+static PyObject *Stuck_reset(StuckObject *s, PyObject *unused)
+{
+    Stuck_clear(s);
+    Py_RETURN_NONE;
+}
+
+static PyObject *Stuck_get_window(StuckObject *s, void *c) { return PyLong_FromLongLong(s->window); }
+static PyObject *Stuck_get_motion(StuckObject *s, void *c) { return PyFloat_FromDouble(s->motion_mps); }
+static PyObject *Stuck_get_travel(StuckObject *s, void *c) { return PyFloat_FromDouble(s->travel_m); }
+static PyObject *Stuck_get_period(StuckObject *s, void *c) { return PyFloat_FromDouble(s->period_s); }
+static PyObject *Stuck_get_rejected(StuckObject *s, void *c) { return PyLong_FromLongLong(s->rejected); }
+
+static PyGetSetDef Stuck_getset[] = {
+    {"window", (getter)Stuck_get_window, NULL, "samples a value must stay unchanged", NULL},
+    {"motion_mps", (getter)Stuck_get_motion, NULL, "velocity change that counts as moving", NULL},
+    {"travel_m", (getter)Stuck_get_travel, NULL, "integrated travel that counts as moving", NULL},
+    {"period_s", (getter)Stuck_get_period, NULL, "sample period", NULL},
+    {"rejected", (getter)Stuck_get_rejected, NULL, "samples judged stuck", NULL},
+    {NULL}
+};
+
+static PyMethodDef Stuck_methods[] = {
+    {"check", (PyCFunction)Stuck_check, METH_O, "check(sample) -> None or the name of the stuck signal"},
+    {"reset", (PyCFunction)Stuck_reset, METH_NOARGS, "reset()"},
+    {NULL}
+};
+
+static PyTypeObject StuckType = {
+    PyVarObject_HEAD_INIT(NULL, 0)
+    .tp_name = "cores._twin.StuckDetector",
+    .tp_basicsize = sizeof(StuckObject),
+    .tp_flags = Py_TPFLAGS_DEFAULT,
+    .tp_doc = "Compiled twin of cores.plausibility.StuckDetector: StuckDetector(window, motion_mps, travel_m, period_s)",
+    .tp_new = PyType_GenericNew,
+    .tp_init = (initproc)Stuck_init,
+    .tp_dealloc = (destructor)Stuck_dealloc,
+    .tp_methods = Stuck_methods,
+    .tp_getset = Stuck_getset,
+};
+
+#define RATE_MAX_FIELDS 16
+
+typedef struct {
+    PyObject_HEAD
+    int n;
+    PyObject *fields;               /* tuple of the signal names (str) */
+    PyObject *text;                 /* text(field, d, dt_s, limit) -> str: the reference's wording */
+    double rate[RATE_MAX_FIELDS], slack[RATE_MAX_FIELDS];
+    double period_s;
+    int has_ref, has_cand;
+    double ref[RATE_MAX_FIELDS], cand[RATE_MAX_FIELDS];
+    long long rejected;
+} RateObject;
+
+/* RateCheck(limits, period_s, text): limits = ((field, rate, slack), ...) as the reference computed them */
+static int Rate_init(RateObject *r, PyObject *args, PyObject *kw)
+{
+    static char *names[] = {"limits", "period_s", "text", NULL};
+    PyObject *limits, *text;
+    double period;
+    if (!PyArg_ParseTupleAndKeywords(args, kw, "OdO", names, &limits, &period, &text)) return -1;
+    if (!PyCallable_Check(text)) { PyErr_SetString(PyExc_TypeError, "RateCheck: text must be callable"); return -1; }
+    PyObject *seq = PySequence_Fast(limits, "RateCheck: limits must be a sequence");
+    if (seq == NULL) return -1;
+    Py_ssize_t n = PySequence_Fast_GET_SIZE(seq);
+    if (n > RATE_MAX_FIELDS) {
+        PyErr_Format(PyExc_ValueError, "RateCheck: at most %d fields in the compiled twin", RATE_MAX_FIELDS);
+        Py_DECREF(seq);
+        return -1;
+    }
+    PyObject *fields = PyTuple_New(n);
+    if (fields == NULL) { Py_DECREF(seq); return -1; }
+    for (Py_ssize_t i = 0; i < n; i++) {
+        PyObject *item = PySequence_Fast_GET_ITEM(seq, i), *f;
+        double rate, slack;
+        if (!PyArg_ParseTuple(item, "Udd", &f, &rate, &slack)) { Py_DECREF(seq); Py_DECREF(fields); return -1; }
+        Py_INCREF(f);
+        PyUnicode_InternInPlace(&f);
+        PyTuple_SET_ITEM(fields, i, f);
+        r->rate[i] = rate;
+        r->slack[i] = slack;
+    }
+    Py_DECREF(seq);
+    Py_XSETREF(r->fields, fields);
+    Py_INCREF(text);
+    Py_XSETREF(r->text, text);
+    r->n = (int)n;
+    r->period_s = period;
+    r->has_ref = r->has_cand = 0;
+    r->rejected = 0;
+    return 0;
+}
+
+static void Rate_dealloc(RateObject *r)
+{
+    Py_XDECREF(r->fields);
+    Py_XDECREF(r->text);
+    Py_TYPE(r)->tp_free((PyObject *)r);
+}
+
+/* RateCheck._jump: the first field that moved too far from a to b in dt_s, or -1 */
+static int rate_jump(const RateObject *r, const double *a, const double *b, double dt_s)
+{
+    for (int i = 0; i < r->n; i++) {
+        double d = fabs(b[i] - a[i]);
+        if (d > r->rate[i] * dt_s + r->slack[i]) return i;
+    }
+    return -1;
+}
+
+static PyObject *Rate_check(RateObject *r, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (r->fields == NULL) { PyErr_SetString(PyExc_RuntimeError, "RateCheck not initialised"); return NULL; }
+    if (nargs != 2) { PyErr_SetString(PyExc_TypeError, "check(sample, elapsed_s)"); return NULL; }
+    double elapsed = PyFloat_AsDouble(args[1]);
+    if (elapsed == -1.0 && PyErr_Occurred()) return NULL;
+    double x[RATE_MAX_FIELDS];
+    for (int i = 0; i < r->n; i++) {
+        PyObject *v = PyObject_GetAttr(args[0], PyTuple_GET_ITEM(r->fields, i));
+        if (v == NULL) return NULL;
+        x[i] = PyFloat_AsDouble(v);
+        Py_DECREF(v);
+        if (x[i] == -1.0 && PyErr_Occurred()) return NULL;
+    }
+    double dt = elapsed;                          /* max(elapsed_s, period_s) */
+    if (r->period_s > dt) dt = r->period_s;
+    if (!r->has_ref) {
+        memcpy(r->ref, x, sizeof(double) * (size_t)r->n);
+        r->has_ref = 1;
+        r->has_cand = 0;
+        Py_RETURN_NONE;
+    }
+    int j = rate_jump(r, r->ref, x, dt);
+    if (j < 0 || (r->has_cand && rate_jump(r, r->cand, x, r->period_s) < 0)) {
+        memcpy(r->ref, x, sizeof(double) * (size_t)r->n);
+        r->has_cand = 0;
+        Py_RETURN_NONE;
+    }
+    double d = fabs(x[j] - r->ref[j]), limit = r->rate[j] * dt + r->slack[j];
+    memcpy(r->cand, x, sizeof(double) * (size_t)r->n);
+    r->has_cand = 1;
+    r->rejected++;
+    return PyObject_CallFunction(r->text, "Oddd", PyTuple_GET_ITEM(r->fields, j), d, dt, limit);
+}
+
+static PyObject *Rate_reset(RateObject *r, PyObject *unused)
+{
+    r->has_ref = r->has_cand = 0;
+    r->rejected = 0;
+    Py_RETURN_NONE;
+}
+
+static PyObject *Rate_get_period(RateObject *r, void *c) { return PyFloat_FromDouble(r->period_s); }
+static PyObject *Rate_get_rejected(RateObject *r, void *c) { return PyLong_FromLongLong(r->rejected); }
+
+static PyGetSetDef Rate_getset[] = {
+    {"period_s", (getter)Rate_get_period, NULL, "sample period", NULL},
+    {"rejected", (getter)Rate_get_rejected, NULL, "samples rejected", NULL},
+    {NULL}
+};
+
+static PyMethodDef Rate_methods[] = {
+    {"check", (PyCFunction)(void (*)(void))Rate_check, METH_FASTCALL,
+     "check(sample, elapsed_s) -> None or why the sample is implausible"},
+    {"reset", (PyCFunction)Rate_reset, METH_NOARGS, "reset()"},
+    {NULL}
+};
+
+static PyTypeObject RateType = {
+    PyVarObject_HEAD_INIT(NULL, 0)
+    .tp_name = "cores._twin.RateCheck",
+    .tp_basicsize = sizeof(RateObject),
+    .tp_flags = Py_TPFLAGS_DEFAULT,
+    .tp_doc = "Compiled twin of cores.plausibility.RateCheck: RateCheck(((field, rate, slack), ...), period_s, text)",
+    .tp_new = PyType_GenericNew,
+    .tp_init = (initproc)Rate_init,
+    .tp_dealloc = (destructor)Rate_dealloc,
+    .tp_methods = Rate_methods,
+    .tp_getset = Rate_getset,
+};
+
 static PyMethodDef module_methods[] = {
     {"exp", m_exp, METH_O, "cores.detmath.exp"},
     {"expm1", m_expm1, METH_O, "cores.detmath.expm1"},
@@ -1669,13 +1977,16 @@ static PyMethodDef module_methods[] = {
 
 static struct PyModuleDef twin_module = {
     PyModuleDef_HEAD_INIT, "cores._twin",
-    "Compiled twin of the controller core's step and the quarter-car plant's period (see cores/twin.py)",
+    "Compiled twin of the controller core's step, the sample checks and the quarter-car plant's period "
+    "(see cores/twin.py)",
     -1, module_methods,
 };
 
 PyMODINIT_FUNC PyInit__twin(void)
 {
-    if (PyType_Ready(&CoreType) < 0 || PyType_Ready(&PlantType) < 0) return NULL;
+    if (PyType_Ready(&CoreType) < 0 || PyType_Ready(&PlantType) < 0 || PyType_Ready(&StuckType) < 0
+            || PyType_Ready(&RateType) < 0)
+        return NULL;
     PyObject *m = PyModule_Create(&twin_module);
     if (m == NULL) return NULL;
     for (int i = 0; i < 8; i++) {
@@ -1695,9 +2006,17 @@ PyMODINIT_FUNC PyInit__twin(void)
     S_dz_s = PyUnicode_InternFromString("dz_s_mps");
     S_i_meas = PyUnicode_InternFromString("i_meas_a");
     S_restart = PyUnicode_InternFromString("restart");
+    for (int j = 0; j < 3; j++) {
+        STUCK_NAMES[j] = PyUnicode_InternFromString(STUCK_SIGNALS[j]);
+        if (STUCK_NAMES[j] == NULL) return NULL;
+    }
     Py_INCREF(&CoreType);
     Py_INCREF(&PlantType);
-    if (PyModule_AddObject(m, "Core", (PyObject *)&CoreType) < 0 || PyModule_AddObject(m, "Plant", (PyObject *)&PlantType) < 0)
+    Py_INCREF(&StuckType);
+    Py_INCREF(&RateType);
+    if (PyModule_AddObject(m, "Core", (PyObject *)&CoreType) < 0 || PyModule_AddObject(m, "Plant", (PyObject *)&PlantType) < 0
+            || PyModule_AddObject(m, "StuckDetector", (PyObject *)&StuckType) < 0
+            || PyModule_AddObject(m, "RateCheck", (PyObject *)&RateType) < 0)
         return NULL;
 #ifdef TWIN_SOURCE_SHA256
     PyModule_AddStringConstant(m, "SOURCE_SHA256", TWIN_SOURCE_SHA256);

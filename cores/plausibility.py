@@ -20,8 +20,11 @@ RULES = (("f_d_n", "force", "v_def_mps"), ("z_def_m", "displacement", "v_def_mps
          ("z_s_m", "displacement", "dz_s_mps"))
 
 
+TRAVEL_M = 2e-4      # integrated travel over the window that counts as a displacement having to move
+
+
 class StuckDetector:
-    def __init__(self, window: int = 20, motion_mps: float = 0.01, travel_m: float = 2e-4,
+    def __init__(self, window: int = 20, motion_mps: float = 0.01, travel_m: float = TRAVEL_M,
                  period_s: float = 1e-3):
         if window < 2:
             raise ValueError("stuck-sensor window must be >= 2 samples")
@@ -57,14 +60,22 @@ class StuckDetector:
             h = self._v[vel]
             if kind == "force":
                 moved = max(h) - min(h) > self.motion_mps
-            else:
-                moved = abs(sum(h)) * self.period_s > self.travel_m
+            else:       # summed left to right from 0.0, as the compiled twin does (sum() changed in 3.12)
+                total = 0.0
+                for v in h:
+                    total += v
+                moved = abs(total) * self.period_s > self.travel_m
             if moved:
                 stuck = sig
                 self._latched[sig] = True
         if stuck is not None:
             self.rejected += 1
         return stuck
+
+
+def rate_text(field: str, d: float, dt_s: float, limit: float) -> str:
+    """Why RateCheck rejected a sample (the compiled twin words it with this function too)."""
+    return f"{field} changed by {d:.6g} in {dt_s * 1e3:.3g} ms (at most {limit:.6g})"
 
 
 class RateCheck:
@@ -94,8 +105,9 @@ class RateCheck:
     def _jump(self, a, b, dt_s: float) -> str | None:
         for f, rate, slack in self.limits:
             d = abs(getattr(b, f) - getattr(a, f))
-            if d > rate * dt_s + slack:
-                return f"{f} changed by {d:.6g} in {dt_s * 1e3:.3g} ms (at most {rate * dt_s + slack:.6g})"
+            limit = rate * dt_s + slack
+            if d > limit:
+                return rate_text(f, d, dt_s, limit)
         return None
 
     def check(self, s, elapsed_s: float) -> str | None:

@@ -27,6 +27,7 @@ from cores import detmath
 from cores.control_law import AdaptiveLaw, PassiveLaw, SkyhookLaw
 from cores.controller import ControllerCore, CoreConfig, StepResult
 from cores.plant import Measurement, QuarterCarPlant, Truth
+from cores.plausibility import RateCheck, StuckDetector, rate_text
 from mrd import backend as _backend
 from mrd.params import DamperParams
 from cores.roads import BumpRoad, FlatRoad, IsoRoad, SineRoad
@@ -235,3 +236,26 @@ def compile_plant(plant, backend: str = "python"):
 def backend_of(obj) -> str:
     """Which backend a core or plant object runs on."""
     return getattr(obj, "backend", "python")
+
+
+# ------------------------------------------------------------------------------- sample checks
+
+def make_stuck_detector(backend: str, window: int, motion_mps: float, travel_m: float, period_s: float):
+    """`cores.plausibility.StuckDetector` on `backend`: on compiled its twin `cores._twin.StuckDetector`
+    (same verdicts and counts, tests/test_plausibility_twin.py)."""
+    if backend not in BACKENDS:
+        raise BackendError(f"backend must be one of {', '.join(BACKENDS)}, not {backend!r}")
+    if backend == "compiled" and _twin is not None:
+        return _twin.StuckDetector(window, motion_mps, travel_m, period_s)
+    return StuckDetector(window, motion_mps, travel_m, period_s)
+
+
+def make_rate_check(backend: str, limits: dict, period_s: float):
+    """`cores.plausibility.RateCheck(limits, period_s)` on `backend`: on compiled its twin
+    `cores._twin.RateCheck`, given the limits as the reference computes them and its wording (`rate_text`)."""
+    if backend not in BACKENDS:
+        raise BackendError(f"backend must be one of {', '.join(BACKENDS)}, not {backend!r}")
+    ref = RateCheck(limits, period_s=period_s)
+    if backend == "compiled" and _twin is not None:
+        return _twin.RateCheck(ref.limits, period_s, rate_text)
+    return ref

@@ -60,7 +60,7 @@ from cores.control_law import FAULT_NO_AUTHORITY, FAULT_NONFINITE_ESTIMATE, FAUL
 from cores import twin
 from cores.controller import SampleClock
 from service.status import StatusReports
-from cores.plausibility import RateCheck, RejectionDigest, StuckDetector
+from cores.plausibility import TRAVEL_M, RejectionDigest
 
 log = logging.getLogger("mrd.controller")
 
@@ -171,13 +171,15 @@ class ControllerDaemon(StatusReports):
         self.bus = bus
         self.bus_name = bus_name
         self.codec = codec
-        self.core = twin.make_core(core_config(cfg), twin.select(cfg["core.backend"], sys.stderr))
+        backend = twin.select(cfg["core.backend"], sys.stderr)
+        self.core = twin.make_core(core_config(cfg), backend)
         self.law_name = cfg["controller.law"]
         self.assembler = codec.sample_assembler(cfg["safety.max_counter_delta"])
         self.own = OwnFrameFilter((codec.CURRENT_COMMAND_ID, codec.CONTROLLER_STATUS_ID))
-        self.stuck = StuckDetector(cfg["safety.stuck_window"], cfg["safety.stuck_motion_mps"],
-                                   period_s=cfg["timing.period_ms"] * 1e-3)
-        self.rate = RateCheck(codec.sample_rate_limits, period_s=cfg["timing.period_ms"] * 1e-3)
+        # the sample checks between a complete sample and its command: the core's backend (cores/twin.py)
+        self.stuck = twin.make_stuck_detector(backend, cfg["safety.stuck_window"], cfg["safety.stuck_motion_mps"],
+                                              TRAVEL_M, cfg["timing.period_ms"] * 1e-3)
+        self.rate = twin.make_rate_check(backend, codec.sample_rate_limits, cfg["timing.period_ms"] * 1e-3)
         self.digest = RejectionDigest(DIGEST_PERIOD_NS)
         self.recv_error_streak = 0
         self.error_streak = 0
@@ -367,9 +369,7 @@ class ControllerDaemon(StatusReports):
 
         `t_rx_ns` is the sample's own time (monotonic ns): latency and overruns count from it."""
         ph, clock = self.phases, self.clock
-        if self.last_stamp_ns is not None:
-            self.h_period.add(t_rx_ns - self.last_stamp_ns)
-        self.last_stamp_ns = t_rx_ns
+        last_stamp, self.last_stamp_ns = self.last_stamp_ns, t_rx_ns
         # the safe-state timeout counts from handling, not from the stamp: a backlog after a stall is a
         # run of valid samples, each older than the timeout, and must not flap the state per sample
         self.last_sample_ns = self.turn_ns
@@ -388,6 +388,8 @@ class ControllerDaemon(StatusReports):
         ph.add(P_STEP, t1 - t0)
         ph.add(P_ENCODE, t2 - t1)
         ph.add(P_SEND, t_sent - t2)
+        if last_stamp is not None:
+            self.h_period.add(t_rx_ns - last_stamp)
         self.counters.samples += 1
         self.counters.commands += 1
         lat = t_sent - t_rx_ns
