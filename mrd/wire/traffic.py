@@ -43,13 +43,22 @@ def send_frame(bus, arbitration_id: int, data: bytes, stats: TxStats, *,
     the TX queue is full) retry up to `max_retries` times, sleeping `backoff_s` between attempts,
     then drop it. Never raises for a send failure: returns True if sent, False if dropped, and
     counts in `stats`. Worst-case blocking: about max_retries * backoff_s plus sleep latency.
-    `own`: the process's OwnFrameFilter, told about every frame sent (to recognise its echo)."""
+    `own`: the process's OwnFrameFilter, told about every frame sent (to recognise its echo), after the
+    send (the loop is single-threaded: the echo is read on a later recv()), so the frame is on the bus sooner."""
     import can
 
-    if own is not None:
-        own.note_sent(arbitration_id, data)
     msg = can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False,
                       dlc=len(data))
+    try:
+        return _send(bus, msg, stats, max_retries, backoff_s)
+    finally:
+        if own is not None:
+            own.note_sent(arbitration_id, data)
+
+
+def _send(bus, msg, stats: TxStats, max_retries: int, backoff_s: float) -> bool:
+    import can
+
     for attempt in range(max_retries + 1):
         try:
             bus.send(msg)
