@@ -1,0 +1,68 @@
+"""Measurement probe, never for a real run: takes pieces out of the controller daemon's loop to bound what
+each costs on the sample's critical path (docs/timing.md, "The sample's critical path").
+
+Active only in a `python -m service` process started with this folder on PYTHONPATH and MRD_PROBE set to
+any of these letters (the rig's children inherit both):
+  h  Histogram.add does nothing (no phase or latency histograms)
+  p  the stuck-sensor and rate checks pass every sample
+  r  accepted frames get no /can/rx record
+  k  no housekeeping (periodic) right after a sample's first half
+
+    PYTHONPATH=bench/probe MRD_PROBE=hprk .venv/bin/python bench/bench_logging.py --fifo --seconds 10 \
+        --floor-seconds 10 --lock-seconds 3 --rounds 2 --no-replay --variants shm-foxglove+compact
+
+The figures in docs/timing.md were taken with it against the daemon of commit ce11f7a (before the changes
+they led to); they bound a change, they do not describe one. With MRD_PROBE unset this file does nothing.
+"""
+import os
+import sys
+
+_probe = os.environ.get("MRD_PROBE", "")
+if _probe and sys.orig_argv[1:3] == ["-m", "service"]:
+    import cores.plausibility as _p
+    import mrd.timing as _t
+    import service.daemon as _d
+
+    if "h" in _probe:
+        _t.Histogram.add = lambda self, ns: None
+    if "p" in _probe:
+        import cores.twin as _tw
+
+        class _Pass:
+            rejected = window = 0
+
+            def check(self, *args):
+                return None
+
+            def reset(self):
+                pass
+        _p.StuckDetector.check = lambda self, s: None               # the daemon before the compiled twins
+        _p.RateCheck.check = lambda self, s, elapsed_s: None
+        _tw.make_stuck_detector = _tw.make_rate_check = lambda *a, **kw: _Pass()
+    if "r" in _probe:
+        _d.ControllerDaemon.log_rx = lambda self, msg, rejected: None
+    if "k" in _probe:
+        _periodic, _init = _d.ControllerDaemon.periodic, _d.ControllerDaemon.__init__
+
+        def _init_probe(self, *a, **kw):
+            _init(self, *a, **kw)
+            real, feed = self.assembler, self.assembler.feed
+            self._probe_half = False
+
+            def probe_feed(*args):
+                r = feed(*args)
+                self._probe_half = r is None
+                return r
+
+            class _Assembler:
+                stats = real.stats
+            _Assembler.feed = staticmethod(probe_feed)
+            self.assembler = _Assembler()
+
+        def _periodic_probe(self, now):
+            if not self._probe_half:
+                _periodic(self, now)
+
+        _d.ControllerDaemon.__init__ = _init_probe
+        _d.ControllerDaemon.periodic = _periodic_probe
+    sys.stderr.write(f"mrd: MEASUREMENT PROBE MRD_PROBE={_probe} active: parts of the loop are switched off\n")
