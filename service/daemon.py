@@ -72,6 +72,7 @@ MAX_ERROR_STREAK = 1000          # loop turns in a row whose phases all raised: 
 RECV_ERROR_STREAK = 100          # receive errors in a row before the loop backs off (a dead socket)
 REJECTED_RX_LOG_PER_S = 200      # /can/rx records of rejected frames per second (the digest counts all)
 DIGEST_PERIOD_NS = 1_000_000_000
+TIMER_LATE_PERIODS = 1.5         # while samples flow, status and notification wake this late (next_deadline)
 LOG_HELD_MAX = 64                # received frames held back from the log at most (then written at once)
 PHASES = ("receive", "decode", "step", "encode", "send", "log", "housekeeping")
 P_RECEIVE, P_DECODE, P_STEP, P_ENCODE, P_SEND, P_LOG, P_HOUSEKEEPING = range(len(PHASES))
@@ -205,6 +206,7 @@ class ControllerDaemon(StatusReports):
         self.jumps_at_step = 0                         # counter-jump rejections seen at the last step
         self.period_ns = int(round(cfg["timing.period_ms"] * 1e6))
         self.hold_ns = int(round(cfg["timing.housekeeping_hold_us"] * 1e3))
+        self.timer_late_ns = int(self.period_ns * TIMER_LATE_PERIODS)
         self.half_turn_ns: int | None = None        # turn time of a sample's first half, while it waits
         self.timeout_ns = int(round(cfg["safety.sample_timeout_ms"] * 1e6))
         self.status_period_ns = int(round(1e9 / cfg["timing.status_rate_hz"]))
@@ -551,7 +553,13 @@ class ControllerDaemon(StatusReports):
             self.next_gc_ns = now + GC_PERIOD_NS
 
     def next_deadline(self) -> int:
-        d = min(self.next_status_ns, self.next_notify_ns)
+        """When the loop must turn even without a frame. While samples flow (RUNNING), the status frame and
+        the notification are woken for `TIMER_LATE_PERIODS` late: the next sample's turn, whose `periodic`
+        runs them once they are due, right after its command, nearly always comes first, so they do not run
+        on a turn of their own that a sample can arrive into. Only the wake-up moves; what a turn does at a
+        given time is unchanged (the whole-daemon replay runs turns at the logged times)."""
+        late = self.timer_late_ns if self.state == self.S.RUNNING else 0
+        d = min(self.next_status_ns, self.next_notify_ns) + late
         if self.half_turn_ns is not None:               # the end of a hold (`housekeeping_held`)
             d = min(d, self.half_turn_ns + self.hold_ns)
         if self.state == self.S.SAFE:

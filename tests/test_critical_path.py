@@ -239,3 +239,80 @@ def test_a_fresh_faults_run_with_the_hold_replays_through_the_whole_daemon(tmp_p
     for m in iter_messages(ctrl, ["/controller/status"]):
         last = m[2]["counters"]
     assert last["held_turns"] > 0 and last["safe_entries"] > 0 and last["rejected"] > 0
+
+
+class _SimBus:
+    """A bus on a simulated clock: frames arrive at scripted times; recv(timeout) advances the clock to the
+    next frame or to the timeout. Handling takes no simulated time, so the loop's turns are exact."""
+
+    def __init__(self, frames, now):
+        self.frames, self.now, self.i = frames, now, 0
+        self.sent: list[tuple[int, int]] = []           # (clock, frame id)
+
+    def recv(self, timeout=None):
+        due = self.now[0] + int((timeout or 0) * 1e9)
+        if self.i < len(self.frames) and self.frames[self.i][0] <= due:
+            t, msg = self.frames[self.i]
+            self.i += 1
+            self.now[0] = max(self.now[0], t)
+            msg.timestamp = t / 1e9
+            return msg
+        self.now[0] = due
+        return None
+
+    def send(self, msg, timeout=None):
+        self.sent.append((self.now[0], msg.arbitration_id))
+
+    def shutdown(self):
+        pass
+
+
+def _flowing_run(late_ns: int | None = None):
+    """A second of samples, 1 ms apart, the second half 30 us after the first, through `run()` on a simulated
+    clock; returns the status frames sent while samples flowed, each as (sent right after a command in the
+    same turn, how late after its due time in ns)."""
+    codec = Codec()
+    now = [1_000_000_000]
+    frames = []
+    for k in range(1000):
+        a, b = _frames(codec, k)
+        t = now[0] + 1_000 * US * (k + 1) + 137 * US        # off the status grid
+        frames += [(t, a), (t + 30 * US, b)]
+    bus = _SimBus(frames, now)
+    cfg = SCHEMA.load(None, ["log.enabled=false"])
+    d = ControllerDaemon(cfg, bus, codec, None, clock=lambda: now[0], wall=lambda: now[0])
+    if late_ns is not None:
+        d.timer_late_ns = late_ns
+    grid0, period = d.next_status_ns, d.status_period_ns
+    d.run(lambda: bus.i >= len(frames))
+    out = []
+    for i, (t, fid) in enumerate(bus.sent):
+        if fid == codec.CONTROLLER_STATUS_ID and frames[0][0] + 10_000 * US < t < frames[-1][0]:
+            due = grid0 + (t - grid0) // period * period
+            out.append((bus.sent[i - 1] == (t, codec.CURRENT_COMMAND_ID), t - due))
+    assert d.counters.samples == 1000 and d.counters.held_turns >= 999
+    return out
+
+
+def test_while_samples_flow_the_status_frame_goes_out_right_after_a_command():
+    """Every status frame is sent in a sample's turn right after its command (its wake-up is 1.5 periods
+    late, so the next sample comes first), at the status rate, at most 1.5 periods late."""
+    sends = _flowing_run()
+    assert 45 <= len(sends) <= 50
+    assert all(after_command for after_command, _ in sends), sends
+    assert max(late for _, late in sends) <= 1_500 * US
+    # woken on time instead, they go out on timer turns of their own, between samples
+    on_time = _flowing_run(late_ns=0)
+    assert 45 <= len(on_time) <= 50 and not any(after_command for after_command, _ in on_time)
+
+
+def test_the_status_wake_up_is_late_only_while_samples_flow():
+    d, codec, now, _ = _daemon()
+    d.next_status_ns = now[0] + 100 * US
+    assert d.state != d.S.RUNNING
+    assert d.next_deadline() <= now[0] + 100 * US
+    t = _warm_up(d, codec, now)
+    d.next_status_ns = t + 100 * US
+    d.next_notify_ns = t + 10_000_000 * US
+    assert d.state == d.S.RUNNING
+    assert d.next_deadline() == t + 100 * US + d.timer_late_ns == t + 1_600 * US
