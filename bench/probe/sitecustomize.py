@@ -7,6 +7,8 @@ any of these letters (the rig's children inherit both):
   p  the stuck-sensor and rate checks pass every sample
   r  accepted frames get no /can/rx record
   k  no housekeeping (periodic) right after a sample's first half
+  w  the status frame and notification woken on time while samples flow (TIMER_LATE_PERIODS = 0)
+  0  nothing taken out (the same process start, for an A/B against the letters above)
 
     PYTHONPATH=bench/probe MRD_PROBE=hprk .venv/bin/python bench/bench_logging.py --fifo --seconds 10 \
         --floor-seconds 10 --lock-seconds 3 --rounds 2 --no-replay --variants shm-foxglove+compact
@@ -23,6 +25,8 @@ if _probe and sys.orig_argv[1:3] == ["-m", "service"]:
     import mrd.timing as _t
     import service.daemon as _d
 
+    if "w" in _probe:
+        _d.TIMER_LATE_PERIODS = 0
     if "h" in _probe:
         _t.Histogram.add = lambda self, ns: None
     if "p" in _probe:
