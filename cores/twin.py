@@ -9,6 +9,8 @@ What the twin covers (docs/backend.md):
 - the controller core step for `COMPILED_CONTROLLERS` (the paper's law in all its variants, the estimator
   with both laws, passive, skyhook); the force-law baselines of `cores.baselines` stay pure Python on
   either backend (`make_core` hands them the reference class);
+- the daemon's sample checks, `cores.plausibility.StuckDetector` and `RateCheck` (`make_stuck_detector`,
+  `make_rate_check`);
 - the quarter-car plant's period (RK4 with the actuator lags) on the built-in road kinds (flat, bump,
   sine, ISO 8608); sensor noise and damper drift stay in Python around it; the damper test bench
   (`DamperBenchPlant`, no integration) stays pure Python.
