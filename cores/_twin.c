@@ -1701,11 +1701,17 @@ static int Stuck_init(StuckObject *s, PyObject *args, PyObject *kw)
         PyErr_SetString(PyExc_ValueError, "stuck-sensor window too large for the compiled twin");
         return -1;
     }
+    double *h0 = PyMem_Malloc(sizeof(double) * (size_t)window), *h1 = PyMem_Malloc(sizeof(double) * (size_t)window);
+    if (h0 == NULL || h1 == NULL) {          /* the object stays as it was */
+        PyMem_Free(h0);
+        PyMem_Free(h1);
+        PyErr_NoMemory();
+        return -1;
+    }
     PyMem_Free(s->hist[0]);
     PyMem_Free(s->hist[1]);
-    s->hist[0] = PyMem_Malloc(sizeof(double) * (size_t)window);
-    s->hist[1] = PyMem_Malloc(sizeof(double) * (size_t)window);
-    if (s->hist[0] == NULL || s->hist[1] == NULL) { PyErr_NoMemory(); return -1; }
+    s->hist[0] = h0;
+    s->hist[1] = h1;
     s->window = window;
     s->motion_mps = motion;
     s->travel_m = travel;
@@ -1854,17 +1860,17 @@ static int Rate_init(RateObject *r, PyObject *args, PyObject *kw)
     }
     PyObject *fields = PyTuple_New(n);
     if (fields == NULL) { Py_DECREF(seq); return -1; }
+    double rates[RATE_MAX_FIELDS], slacks[RATE_MAX_FIELDS];    /* the object changes only once all parsed */
     for (Py_ssize_t i = 0; i < n; i++) {
         PyObject *item = PySequence_Fast_GET_ITEM(seq, i), *f;
-        double rate, slack;
-        if (!PyArg_ParseTuple(item, "Udd", &f, &rate, &slack)) { Py_DECREF(seq); Py_DECREF(fields); return -1; }
+        if (!PyArg_ParseTuple(item, "Udd", &f, &rates[i], &slacks[i])) { Py_DECREF(seq); Py_DECREF(fields); return -1; }
         Py_INCREF(f);
         PyUnicode_InternInPlace(&f);
         PyTuple_SET_ITEM(fields, i, f);
-        r->rate[i] = rate;
-        r->slack[i] = slack;
     }
     Py_DECREF(seq);
+    memcpy(r->rate, rates, sizeof(double) * (size_t)n);
+    memcpy(r->slack, slacks, sizeof(double) * (size_t)n);
     Py_XSETREF(r->fields, fields);
     Py_INCREF(text);
     Py_XSETREF(r->text, text);
@@ -1875,10 +1881,24 @@ static int Rate_init(RateObject *r, PyObject *args, PyObject *kw)
     return 0;
 }
 
+static int Rate_traverse(RateObject *r, visitproc visit, void *arg)
+{
+    Py_VISIT(r->text);
+    Py_VISIT(r->fields);
+    return 0;
+}
+
+static int Rate_clear(RateObject *r)
+{
+    Py_CLEAR(r->text);
+    Py_CLEAR(r->fields);
+    return 0;
+}
+
 static void Rate_dealloc(RateObject *r)
 {
-    Py_XDECREF(r->fields);
-    Py_XDECREF(r->text);
+    PyObject_GC_UnTrack(r);
+    Rate_clear(r);
     Py_TYPE(r)->tp_free((PyObject *)r);
 }
 
@@ -1954,7 +1974,9 @@ static PyTypeObject RateType = {
     PyVarObject_HEAD_INIT(NULL, 0)
     .tp_name = "cores._twin.RateCheck",
     .tp_basicsize = sizeof(RateObject),
-    .tp_flags = Py_TPFLAGS_DEFAULT,
+    .tp_flags = Py_TPFLAGS_DEFAULT | Py_TPFLAGS_HAVE_GC,
+    .tp_traverse = (traverseproc)Rate_traverse,
+    .tp_clear = (inquiry)Rate_clear,
     .tp_doc = "Compiled twin of cores.plausibility.RateCheck: RateCheck(((field, rate, slack), ...), period_s, text)",
     .tp_new = PyType_GenericNew,
     .tp_init = (initproc)Rate_init,

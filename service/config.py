@@ -114,8 +114,8 @@ PARAMS = [
           "rate of ControllerStatus, at most 100 Hz)", min=1.0, max=100.0),
     Param("timing.housekeeping_hold_us", float, 250.0, "us", "after a sample's first frame, housekeeping (safe-state "
           "timer, fallback and status frames, sd_notify, GC) waits up to this long for its second frame, since the "
-          "command waits for that frame too (docs/timing.md); less than the period. 0: housekeeping in every loop "
-          "turn (the behaviour of logs from before this key)", min=0.0, max=100000.0),
+          "command waits for that frame too (docs/timing.md); at most half the period (a hold starts at most once in "
+          "twice its length). 0: housekeeping in every loop turn (the behaviour of logs from before this key)", min=0.0, max=100000.0),
     Param("safety.sample_timeout_ms", float, 5.0, "ms", "no valid sample for this long: safe state", min=1.0, max=10000.0),
     Param("safety.max_sample_age_ms", float, 0.0, "ms", "a sample whose first frame reached the interface longer "
           "ago than this when it is complete is stale: rejected and counted, no step. 0: no check. About 3 periods "
@@ -140,9 +140,11 @@ PARAMS = [
 ]
 
 def _hold_within_period(hold_us: float, period_ms: float) -> str | None:
-    if hold_us >= period_ms * 1e3:
-        return (f"is not shorter than the period (timing.period_ms = {period_ms:g} ms): housekeeping would never run "
-                f"while samples flow; set it below {period_ms * 1e3:g} us (default 250), or 0")
+    # a hold starts at most once per 2 * hold (service/daemon.py start_hold): half a period holds every sample
+    if hold_us > period_ms * 1e3 / 2:
+        return (f"is more than half the period (timing.period_ms = {period_ms:g} ms): a hold starts at most once "
+                f"in twice its length, so the samples would not all get one; set at most {period_ms * 1e3 / 2:g} us "
+                f"(default 250), or 0")
     return None
 
 
@@ -183,8 +185,11 @@ def migrate_logged_config(d: dict) -> dict:
                 d.pop(o_sec)
     for key, value in ADDED_KEYS.items():
         sec, name = key.split(".", 1)
-        if not isinstance(d.get(sec), dict) or name not in d[sec]:
-            d.setdefault(sec, {})[name] = value
+        table = d.get(sec)
+        if table is None:
+            d[sec] = {name: value}
+        elif isinstance(table, dict) and name not in table:     # not a table: the schema says so on load
+            table[name] = value
     return d
 
 

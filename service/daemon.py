@@ -145,8 +145,12 @@ class LogPort:
         if held:
             self.held = []
             w = self.sink.write
-            for msg, t in held:
-                w("/can/rx", msg, t)
+            for i, (msg, t) in enumerate(held):
+                try:
+                    w("/can/rx", msg, t)
+                except BaseException:
+                    self.held = held[i + 1:] + self.held      # keep the rest: the log's error is counted there
+                    raise
 
     def write(self, topic: str, msg, log_time_ns: int | None = None, lossy: bool = False) -> bool:
         if self.held:
@@ -208,6 +212,7 @@ class ControllerDaemon(StatusReports):
         self.hold_ns = int(round(cfg["timing.housekeeping_hold_us"] * 1e3))
         self.timer_late_ns = int(self.period_ns * TIMER_LATE_PERIODS)
         self.half_turn_ns: int | None = None        # turn time of a sample's first half, while it waits
+        self.hold_start_ns: int | None = None       # when the last hold started (at most one per 2 * hold_ns)
         self.timeout_ns = int(round(cfg["safety.sample_timeout_ms"] * 1e6))
         self.status_period_ns = int(round(1e9 / cfg["timing.status_rate_hz"]))
         self.fallback_a = cfg["safety.fallback_current_a"]
@@ -293,14 +298,14 @@ class ControllerDaemon(StatusReports):
         r = self.assembler.feed(msg.arbitration_id, msg.data, msg.is_extended_id, msg.dlc)
         if r is None:                                 # first frame of a sample, waiting for its partner
             self.first_rx_ns = t_if
-            self.half_turn_ns = t_rx_ns
+            self.start_hold(t_rx_ns)
             self.log_rx(msg, False)
             ph.add(P_DECODE, clock() - t_rx_ns)
             return
         if type(r) is not Sample:
             if r.reason == "incomplete_sample":       # this frame now waits as the first half
                 self.first_rx_ns = t_if
-                self.half_turn_ns = t_rx_ns
+                self.start_hold(t_rx_ns)
             ph.add(P_DECODE, clock() - t_rx_ns)
             self.counters.rejected += 1
             if r.reason == "unknown_id":
@@ -490,6 +495,14 @@ class ControllerDaemon(StatusReports):
         self.rl.warning("foreign", "another node sends our IDs: %d frames so far (first: %s)", n, first)
         self.event("warning", "bus", "foreign_sender", f"{n} frames with our IDs from another sender; first: {first}")
 
+    def start_hold(self, t_rx_ns: int) -> None:
+        """A sample's first half was handled in the turn at `t_rx_ns`: housekeeping waits for its second
+        half (`housekeeping_held`), unless a hold started less than 2 * hold_ns ago. So whatever the frames
+        (one half only, a babbling node), housekeeping waits at most hold_ns at a time and at least half the
+        time not at all: the safe-state fallback, status frames and the watchdog keep going."""
+        if self.hold_ns and (self.hold_start_ns is None or t_rx_ns - self.hold_start_ns >= 2 * self.hold_ns):
+            self.half_turn_ns = self.hold_start_ns = t_rx_ns
+
     def housekeeping_held(self, now: int) -> bool:
         """True while a sample's first half waits for its second half, for at most `hold_ns` after it
         was handled: the sample's command waits for that frame, so housekeeping waits too.
@@ -506,11 +519,11 @@ class ControllerDaemon(StatusReports):
         self.half_turn_ns = None
         return False
 
-    def periodic(self, now: int) -> None:
+    def periodic(self, now: int) -> bool:
         """Safe-state timer, status frames, sd_notify, GC in slack time; nothing while held
-        (`housekeeping_held`)."""
+        (`housekeeping_held`). False when held."""
         if self.housekeeping_held(now):
-            return
+            return False
         S = self.S
         self.turn_ns = now
         if self.log is not None:
@@ -551,6 +564,7 @@ class ControllerDaemon(StatusReports):
             gc.collect(0)
             self.counters.gc_runs += 1
             self.next_gc_ns = now + GC_PERIOD_NS
+        return True
 
     def next_deadline(self) -> int:
         """When the loop must turn even without a frame. While samples flow (RUNNING), the status frame and
@@ -560,8 +574,6 @@ class ControllerDaemon(StatusReports):
         given time is unchanged (the whole-daemon replay runs turns at the logged times)."""
         late = self.timer_late_ns if self.state == self.S.RUNNING else 0
         d = min(self.next_status_ns, self.next_notify_ns) + late
-        if self.half_turn_ns is not None:               # the end of a hold (`housekeeping_held`)
-            d = min(d, self.half_turn_ns + self.hold_ns)
         if self.state == self.S.SAFE:
             d = min(d, self.next_safe_ns)
         else:
@@ -569,6 +581,8 @@ class ControllerDaemon(StatusReports):
             d = min(d, missing_since + self.timeout_ns + 1)
         if self.notifier.watchdog_interval_ns:
             d = min(d, self.clock() + self.notifier.watchdog_interval_ns // 2)
+        if self.half_turn_ns is not None:    # held: nothing of the above runs before the hold's end
+            d = max(d, self.half_turn_ns + self.hold_ns)
         return d
 
     # ---------------------------------------------------------------- helpers
@@ -612,8 +626,8 @@ class ControllerDaemon(StatusReports):
                 failed = self.contain("frame", e)
             try:
                 t_hk = clock()
-                self.periodic(t_hk)
-                self.phases.add(P_HOUSEKEEPING, clock() - t_hk)
+                if self.periodic(t_hk):                 # a held turn is not housekeeping
+                    self.phases.add(P_HOUSEKEEPING, clock() - t_hk)
                 if take_rotate():
                     self.rotate_log()
             except Exception as e:  # noqa: BLE001

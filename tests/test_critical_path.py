@@ -108,7 +108,7 @@ def test_a_status_frame_due_between_the_halves_waits_for_the_command():
     d.periodic(t1 + 20 * US)                            # due, but the sample's second half is on its way
     assert _status_sends(d, codec) == n0
     assert d.counters.held_turns >= 1
-    assert d.next_deadline() <= t1 + 250 * US           # the loop wakes when the hold ends
+    assert d.next_deadline() >= t1 + 250 * US           # nothing wakes the loop before the hold ends
     _feed(d, now, b, t1 + 40 * US)
     sent = [m.arbitration_id for m in d.bus.sent]
     assert sent[-1] == codec.CURRENT_COMMAND_ID         # the command went out first
@@ -119,9 +119,9 @@ def test_a_status_frame_due_between_the_halves_waits_for_the_command():
 def test_the_hold_ends_after_housekeeping_hold_us_when_no_second_half_comes():
     d, codec, now, _ = _daemon(hold_us=250.0)
     t = _warm_up(d, codec, now)
-    d.next_status_ns = t + 100 * US
+    d.next_status_ns = t + 900 * US
     a, _b = _frames(codec, 5)
-    t1 = t + 200 * US
+    t1 = t + 1_000 * US
     _feed(d, now, a, t1)
     n0 = _status_sends(d, codec)
     d.periodic(t1 + 249 * US)
@@ -205,12 +205,12 @@ def test_held_frames_are_written_at_shutdown():
     assert trace.events[0] == ("log", "/can/rx", t + 1_000 * US + d.log_offset_ns)
 
 
-def test_the_hold_must_be_shorter_than_the_period():
+def test_the_hold_is_at_most_half_the_period():
     from mrd.config import ConfigError
-    with pytest.raises(ConfigError, match="not shorter than the period"):
-        SCHEMA.load(None, ["timing.housekeeping_hold_us=1000"])
-    assert SCHEMA.load(None, ["timing.housekeeping_hold_us=900"])["timing.housekeeping_hold_us"] == 900.0
-    with pytest.raises(ConfigError, match="not shorter than the period"):
+    with pytest.raises(ConfigError, match="more than half the period"):
+        SCHEMA.load(None, ["timing.housekeeping_hold_us=501"])
+    assert SCHEMA.load(None, ["timing.housekeeping_hold_us=500"])["timing.housekeeping_hold_us"] == 500.0
+    with pytest.raises(ConfigError, match="more than half the period"):
         SCHEMA.load(None, ["timing.period_ms=0.2", "timing.housekeeping_hold_us=250"])
 
 
@@ -242,14 +242,17 @@ def test_a_fresh_faults_run_with_the_hold_replays_through_the_whole_daemon(tmp_p
 
 
 class _SimBus:
-    """A bus on a simulated clock: frames arrive at scripted times; recv(timeout) advances the clock to the
-    next frame or to the timeout. Handling takes no simulated time, so the loop's turns are exact."""
+    """A bus on a simulated clock: frames arrive at scripted times; recv(timeout) costs 1 us and advances the
+    clock to the next frame or to the timeout. Handling takes no simulated time."""
 
     def __init__(self, frames, now):
         self.frames, self.now, self.i = frames, now, 0
         self.sent: list[tuple[int, int]] = []           # (clock, frame id)
+        self.calls = 0
 
     def recv(self, timeout=None):
+        self.calls += 1
+        self.now[0] += 1 * US                           # a receive costs a microsecond (a spinning loop ends)
         due = self.now[0] + int((timeout or 0) * 1e9)
         if self.i < len(self.frames) and self.frames[self.i][0] <= due:
             t, msg = self.frames[self.i]
@@ -316,3 +319,53 @@ def test_the_status_wake_up_is_late_only_while_samples_flow():
     d.next_notify_ns = t + 10_000_000 * US
     assert d.state == d.S.RUNNING
     assert d.next_deadline() == t + 100 * US + d.timer_late_ns == t + 1_600 * US
+
+
+def test_a_held_turn_does_not_spin_when_a_deadline_is_due_inside_the_hold():
+    """In the safe state with a fallback due, a first half arrives: the loop sleeps until the hold's end
+    (or the second half), it does not turn over and over on a deadline it may not act on."""
+    d, codec, now, _ = _daemon()
+    t = now[0] + 10_000 * US
+    d.periodic(t)
+    assert d.state == d.S.SAFE
+    a, _b = _frames(codec, 0)
+    t1 = t + 1_000 * US
+    _feed(d, now, a, t1)
+    assert d.next_safe_ns <= t1                          # a fallback is due now...
+    assert d.next_deadline() == t1 + 250 * US            # ...but the hold ends first
+
+
+def _babble(hold_us: float):
+    """20 ms of samples, then 40 ms of DamperSensors frames only (valid, counters advancing, every 100 us:
+    a node whose partner died, babbling at 10 kHz), through run() on the simulated clock."""
+    codec = Codec()
+    now = [1_000_000_000]
+    frames = []
+    for k in range(20):
+        a, b = _frames(codec, k)
+        t = now[0] + 1_000 * US * (k + 1)
+        frames += [(t, a), (t + 30 * US, b)]
+    t_babble = frames[-1][0] + 500 * US
+    for j in range(400):
+        a, _b = _frames(codec, 20 + j)
+        frames.append((t_babble + 100 * US * j, a))
+    bus = _SimBus(frames, now)
+    cfg = SCHEMA.load(None, ["log.enabled=false", f"timing.housekeeping_hold_us={hold_us}"])
+    d = ControllerDaemon(cfg, bus, codec, None, clock=lambda: now[0], wall=lambda: now[0])
+    d.run(lambda: bus.i >= len(frames))
+    fallback = sum(1 for t, fid in bus.sent if fid == codec.CURRENT_COMMAND_ID and t > t_babble)
+    status = sum(1 for t, fid in bus.sent if fid == codec.CONTROLLER_STATUS_ID and t > t_babble)
+    return d, fallback, status, bus.calls
+
+
+def test_one_half_babbling_cannot_hold_housekeeping_off():
+    """A hold starts at most once in twice its length: the fallback current and the status frames go on in
+    the safe state however fast first halves come, nearly as without the hold, and the loop does not spin."""
+    d0, fallback0, status0, calls0 = _babble(0.0)
+    d, fallback, status, calls = _babble(250.0)
+    assert d.counters.safe_entries >= 1 and d0.counters.safe_entries >= 1
+    assert fallback0 >= 30 and fallback >= 0.8 * fallback0, (fallback, fallback0)
+    assert status >= status0 - 1 >= 1
+    # a hold per 500 us at most, 250 us long: about 2.5 of every 5 babbled frames' turns are held, not all
+    assert d.counters.held_turns <= 20 + 0.7 * 400, d.counters.held_turns
+    assert calls <= 2 * calls0
