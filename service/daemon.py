@@ -17,8 +17,11 @@ periodic deadline. A sample is two frames, and its command waits for both, so be
 does nothing that can wait (docs/timing.md, "The sample's critical path"): the received frames' /can/rx
 records are held and written with the sample's own records after the command is sent (`LogPort`: in the
 same order and with the same log times as if written at once), and `periodic` holds off for at most
-`timing.housekeeping_hold_us` after a first half arrived (`housekeeping_held`). Each phase is timed (`PHASES`; p50/p99/max in the exit summary under `phases_us`):
-receive is the time a frame waited between the interface's receive stamp and Python's recv() return.
+`timing.housekeeping_hold_us` after a first half arrived, a hold at most once in twice that long
+(`start_hold`, `housekeeping_held`); the status frame and notification wake late enough to run in a
+sample's turn (`next_deadline`). Each phase is timed (`PHASES`; p50/p99/max in the exit summary under
+`phases_us`): receive is the time a frame waited between the interface's receive stamp and Python's
+recv() return.
 
 Time base: a sample's time is the interface's receive stamp of its first frame (`mrd.timing.RxClock`;
 the kernel's on socketcan and udp_multicast), so latency and overruns include the time it waited in the
