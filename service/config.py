@@ -125,6 +125,12 @@ PARAMS = [
           "timer, fallback and status frames, sd_notify, GC) waits up to this long for its second frame, since the "
           "command waits for that frame too (docs/timing.md); at most half the period (a hold starts at most once in "
           "twice its length). 0: housekeeping in every loop turn (the behaviour of logs from before this key)", min=0.0, max=100000.0),
+    Param("timing.spin_us", float, 0.0, "us", "spin window: while samples flow, poll the socket instead of "
+          "sleeping from this long before the next sample is due (the last sample's first frame plus the period) "
+          "until this long after, and for up to this long while a sample's second frame is awaited. It cuts the "
+          "wake-up of an idle core from the round trip at the cost of a busy CPU for up to three times this in "
+          "every period (docs/timing.md, \"The spin window\"): for a core of its own (realtime.cpu, isolated); "
+          "0: off, the default, for cores that are shared", min=0.0, max=100000.0),
     Param("safety.sample_timeout_ms", float, 5.0, "ms", "no valid sample for this long: safe state", min=1.0, max=10000.0),
     Param("safety.max_sample_age_ms", float, 0.0, "ms", "a sample whose first frame reached the interface longer "
           "ago than this when it is complete is stale: rejected and counted, no step. 0: no check. About 3 periods "
@@ -158,6 +164,15 @@ def _hold_within_period(hold_us: float, period_ms: float) -> str | None:
     return None
 
 
+def _spin_within_period(spin_us: float, period_ms: float) -> str | None:
+    # the window is twice spin_us around the due time: wider than the period, the loop would never sleep
+    if spin_us > period_ms * 1e3 / 2:
+        return (f"is more than half the period (timing.period_ms = {period_ms:g} ms): the window around each "
+                f"sample's due time would cover the whole period and the loop would never sleep; set at most "
+                f"{period_ms * 1e3 / 2:g} us, or 0 (off)")
+    return None
+
+
 # bounds the DBC sets (checked at load, exit 2): currents the wire carries, the status cycle, timeouts
 CHECKS = [
     *(limits.within_signal(k, "CurrentCommand", "CurrentRequest") for k in (
@@ -166,6 +181,7 @@ CHECKS = [
     limits.timeout_covers_cycles("safety.sample_timeout_ms", "DamperSensors"),
     *daemon_checks(),
     Check(("timing.housekeeping_hold_us", "timing.period_ms"), _hold_within_period),
+    Check(("timing.spin_us", "timing.period_ms"), _spin_within_period),
 ]
 
 SCHEMA = Schema(PARAMS, name="controller", checks=CHECKS)
@@ -176,7 +192,7 @@ SCHEMA = Schema(PARAMS, name="controller", checks=CHECKS)
 RENAMED_KEYS = {"controller.passive_current_a": "passive.current_a"}
 # Keys added since logs were first written, with the value that behaves as the daemon did before the key:
 # a log whose configuration lacks one replays with that value.
-ADDED_KEYS = {"timing.housekeeping_hold_us": 0.0}
+ADDED_KEYS = {"timing.housekeeping_hold_us": 0.0, "timing.spin_us": 0.0}
 
 
 def migrate_logged_config(d: dict) -> dict:

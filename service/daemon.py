@@ -80,6 +80,7 @@ TIMER_LATE_PERIODS = 1.5         # while samples flow, status and notification w
 LOG_HELD_MAX = 64                # received frames held back from the log at most (then written at once)
 PHASES = ("receive", "decode", "step", "encode", "send", "log", "housekeeping")
 P_RECEIVE, P_DECODE, P_STEP, P_ENCODE, P_SEND, P_LOG, P_HOUSEKEEPING = range(len(PHASES))
+COUNTER_JUMP = Reason.COUNTER_JUMP
 
 
 def step_record(step: int, s, r, mode: str, timing: dict | None = None) -> dict:
@@ -186,6 +187,8 @@ class ControllerDaemon(StatusReports):
         self.core = twin.make_core(core_config(cfg), backend)
         self.law_name = cfg["controller.law"]
         self.assembler = codec.sample_assembler(cfg["safety.max_counter_delta"])
+        self.rejections = self.assembler.stats.rejections      # counted in place (a compiled one's too)
+        self.rx_pending = None          # the frame that completed the sample being handled (`received`)
         self.own = OwnFrameFilter((codec.CURRENT_COMMAND_ID, codec.CONTROLLER_STATUS_ID))
         # the sample checks between a complete sample and its command: the core's backend (cores/twin.py)
         self.stuck = twin.make_stuck_detector(backend, cfg["safety.stuck_window"], cfg["safety.stuck_motion_mps"],
@@ -218,6 +221,8 @@ class ControllerDaemon(StatusReports):
         self.period_ns = int(round(cfg["timing.period_ms"] * 1e6))
         self.view_every = max(1, round(VIEW_EVERY_S * 1e9 / self.period_ns))
         self.hold_ns = int(round(cfg["timing.housekeeping_hold_us"] * 1e3))
+        self.spin_ns = int(round(cfg["timing.spin_us"] * 1e3))
+        self.spins = 0                              # spin windows the loop polled in (the summary's `spins`)
         self.timer_late_ns = int(self.period_ns * TIMER_LATE_PERIODS)
         self.half_turn_ns: int | None = None        # turn time of a sample's first half, while it waits
         self.hold_start_ns: int | None = None       # when the last hold started (at most one per 2 * hold_ns)
@@ -290,8 +295,50 @@ class ControllerDaemon(StatusReports):
 
     # ---------------------------------------------------------------- phases
     def receive(self, deadline_ns: int):
-        """Wait for the next frame from another node until deadline_ns; None at the deadline."""
-        left = deadline_ns - self.clock()
+        """Wait for the next frame from another node until deadline_ns; None at the deadline.
+
+        With the spin window (`timing.spin_us`, off by default) and samples flowing, the wait inside the
+        window (`spin_window`) polls the socket instead of sleeping. Only when a frame is read changes, never
+        what is done with it."""
+        if self.spin_ns and self.state == self.S.RUNNING:
+            window = self.spin_window(self.clock(), deadline_ns)
+            if window is not None:
+                return self.receive_spinning(*window, deadline_ns)
+        return self.receive_once(deadline_ns - self.clock())
+
+    def spin_window(self, now: int, deadline_ns: int):
+        """(start, end) of the spin window the wait from `now` meets, or None: from spin_ns before the next
+        sample is due (the last sample's first frame plus the period) to spin_ns after it; while a sample's
+        second frame is awaited (a hold is on), from now to spin_ns after the first frame's turn. Never past
+        `deadline_ns`."""
+        spin = self.spin_ns
+        if self.half_turn_ns is not None:
+            start, end = now, self.half_turn_ns + spin
+        elif self.last_stamp_ns is not None:
+            due = self.last_stamp_ns + self.period_ns
+            start, end = due - spin, due + spin
+        else:
+            return None
+        end = min(end, deadline_ns)
+        return (start, end) if now < end else None
+
+    def receive_spinning(self, start: int, end: int, deadline_ns: int):
+        """Sleep until `start`, poll without sleeping until `end`, then sleep until the deadline."""
+        clock = self.clock
+        now = clock()
+        if now < start:
+            msg = self.receive_once(start - now)
+            if msg is not None:
+                return msg
+        self.spins += 1
+        while clock() < end:
+            msg = self.receive_once(0)
+            if msg is not None:
+                return msg
+        return self.receive_once(deadline_ns - clock())
+
+    def receive_once(self, left: int):
+        """Wait up to `left` ns for the next frame from another node; None when none came."""
         try:
             msg = self.rx.recv(max(left, 0) / 1e9)
         except Exception as e:  # noqa: BLE001 - any backend error: count, report, keep the loop alive
@@ -314,39 +361,67 @@ class ControllerDaemon(StatusReports):
     def on_frame(self, msg, t_rx_ns: int) -> None:
         """Check one foreign frame; a complete valid sample runs one control step.
 
-        `t_rx_ns` is when recv() returned; the frame's own time is the interface's stamp (`RxClock`)."""
+        `t_rx_ns` is when recv() returned; the frame's own time is the interface's stamp (`RxClock`).
+        The frame that completes a sample goes the shortest way to its command (docs/timing.md, "The second
+        half's path"): the assembler, the sample checks, the step, the encode and the send come first; its
+        receive-phase figure and its held /can/rx record come after the send (`on_sample`), and the record
+        is held before anything else is written, so the log is the same either way."""
+        self.turn_ns = t_rx_ns
+        r = self.assembler.feed(msg.arbitration_id, msg.data, msg.is_extended_id, msg.dlc)
+        if type(r) is Sample:
+            self.half_turn_ns = None
+            self.rx_pending = msg
+            try:
+                self.sample_half(r, t_rx_ns)
+            finally:                                  # whatever happened, the frame's record is not lost
+                if self.rx_pending is not None:
+                    self.received()
+            return
         clock, ph = self.clock, self.phases
         ts = getattr(msg, "timestamp", None)          # a bus plug-in's odd message object must not end the daemon
         t_if = self.rx_clock.to_mono(ts, t_rx_ns) if type(ts) is float else t_rx_ns
         ph.add(P_RECEIVE, t_rx_ns - t_if)
-        self.turn_ns = t_rx_ns
-        r = self.assembler.feed(msg.arbitration_id, msg.data, msg.is_extended_id, msg.dlc)
         if r is None:                                 # first frame of a sample, waiting for its partner
             self.first_rx_ns = t_if
             self.start_hold(t_rx_ns)
             self.log_rx(msg, False)
             ph.add(P_DECODE, clock() - t_rx_ns)
             return
-        if type(r) is not Sample:
-            if r.reason == "incomplete_sample":       # this frame now waits as the first half
-                self.first_rx_ns = t_if
-                self.start_hold(t_rx_ns)
-            ph.add(P_DECODE, clock() - t_rx_ns)
-            self.counters.rejected += 1
-            if r.reason == "unknown_id":
-                self.counters.foreign_frames += 1
-            incomplete = r.reason == "incomplete_sample"     # about the pending half; this frame is fine
-            self.digest.add(str(r.reason), t_rx_ns, msg.arbitration_id, msg.data, r.text)
-            if r.reason != "malformed":
-                self.log_rx(msg, not incomplete)
+        if r.reason == "incomplete_sample":           # this frame now waits as the first half
+            self.first_rx_ns = t_if
+            self.start_hold(t_rx_ns)
+        ph.add(P_DECODE, clock() - t_rx_ns)
+        self.counters.rejected += 1
+        if r.reason == "unknown_id":
+            self.counters.foreign_frames += 1
+        incomplete = r.reason == "incomplete_sample"     # about the pending half; this frame is fine
+        self.digest.add(str(r.reason), t_rx_ns, msg.arbitration_id, msg.data, r.text)
+        if r.reason != "malformed":
+            self.log_rx(msg, not incomplete)
+
+    def received(self, t_dec_ns: int | None = None) -> None:
+        """The bookkeeping of the frame that completed a sample (`rx_pending`, set by `on_frame`), which its
+        command does not wait for: its receive and decode phase figures (decode up to `t_dec_ns`, default
+        now) and its held /can/rx record. Nothing when no frame is pending (`on_sample` called directly)."""
+        msg, self.rx_pending = self.rx_pending, None
+        if msg is None:
             return
-        self.half_turn_ns = None
+        t_rx_ns = self.turn_ns
+        if t_dec_ns is None:
+            t_dec_ns = self.clock()
+        ts = getattr(msg, "timestamp", None)
+        t_if = self.rx_clock.to_mono(ts, t_rx_ns) if type(ts) is float else t_rx_ns
+        ph = self.phases
+        ph.add(P_RECEIVE, t_rx_ns - t_if)
+        ph.add(P_DECODE, t_dec_ns - t_rx_ns)
         self.log_rx(msg, False)
+
+    def sample_half(self, r, t_rx_ns: int) -> None:
+        """The frame `rx_pending` completed sample `r`: its checks, then `on_sample` (the step and the command)."""
         stuck = self.stuck.check(r)
-        t_dec = clock()
-        ph.add(P_DECODE, t_dec - t_rx_ns)
         t_sample = self.first_rx_ns
         if self.max_age_ns and t_rx_ns - t_sample > self.max_age_ns:     # its age when it was received
+            self.received()
             self.counters.rejected += 1
             self.counters.stale_samples += 1
             self.window_faults |= self.F.BAD_FRAMES
@@ -359,15 +434,18 @@ class ControllerDaemon(StatusReports):
                                                       f"(limit {self.max_age_ns / 1e3:.0f} us)"}, self.log_time())
             return
         if stuck is not None:
+            self.received()
             self.counters.rejected += 1
             self.counters.stuck_samples += 1
             self.window_faults |= self.F.BAD_FRAMES
             self.digest.add("stuck_sensor", t_rx_ns, text=f"sample {r.counter}: {stuck} unchanged for "
                                                           f"{self.stuck.window} samples while the piston moves")
             return
-        elapsed_s = (t_rx_ns - self.last_sample_ns) / 1e9 if self.last_sample_ns is not None else 1e9
-        why = self.rate.check(r, elapsed_s)
+        last = self.last_sample_ns
+        why = self.rate.check(r, (t_rx_ns - last) / 1e9 if last is not None else 1e9)
         if why is not None:
+            msg = self.rx_pending
+            self.received()
             self.counters.rejected += 1
             self.counters.implausible_samples += 1
             self.window_faults |= self.F.BAD_FRAMES
@@ -399,15 +477,19 @@ class ControllerDaemon(StatusReports):
     def on_sample(self, s, t_rx_ns: int) -> None:
         """One control period: core step, CurrentCommand with the echoed counter, log.
 
-        `t_rx_ns` is the sample's own time (monotonic ns): latency and overruns count from it."""
-        ph, clock = self.phases, self.clock
+        `t_rx_ns` is the sample's own time (monotonic ns): latency and overruns count from it. The frame
+        that completed the sample (`rx_pending`) gets its bookkeeping (`received`) after the send, or
+        before the state's change is written when the state changes."""
+        clock = self.clock
+        t_dec = clock()
         last_stamp, self.last_stamp_ns = self.last_stamp_ns, t_rx_ns
         # the safe-state timeout counts from handling, not from the stamp: a backlog after a stall is a
         # run of valid samples, each older than the timeout, and must not flap the state per sample
         self.last_sample_ns = self.turn_ns
         if self.state != self.S.RUNNING:
+            self.received(t_dec)
             self.set_state(self.S.RUNNING, "valid samples")
-        jumps = self.assembler.stats.rejections[Reason.COUNTER_JUMP]
+        jumps = self.rejections[COUNTER_JUMP]
         dt_s, restart = self.sample_clock.advance(s.counter, t_rx_ns, jumps != self.jumps_at_step)
         self.jumps_at_step = jumps
         t0 = clock()
@@ -417,6 +499,9 @@ class ControllerDaemon(StatusReports):
         t2 = clock()
         send_frame(self.bus, fid, data, self.tx, own=self.own)
         t_sent = clock()
+        if self.rx_pending is not None:
+            self.received(t_dec)
+        ph = self.phases
         ph.add(P_STEP, t1 - t0)
         ph.add(P_ENCODE, t2 - t1)
         ph.add(P_SEND, t_sent - t2)

@@ -332,3 +332,24 @@ def test_one_half_babbling_cannot_hold_housekeeping_off():
     # a hold per 500 us at most, 250 us long: about 2.5 of every 5 babbled frames' turns are held, not all
     assert d.counters.held_turns <= 20 + 0.7 * 400, d.counters.held_turns
     assert calls <= 2 * calls0
+
+
+def test_the_second_frames_record_is_kept_when_its_step_raises():
+    """The frame that completes a sample gets its /can/rx record after the send (`received`); when the step
+    raises instead (an internal error, contained by `run`), the record is still held, not lost."""
+    d, codec, now, trace = _daemon()
+    t = _warm_up(d, codec, now)
+    d.log.flush()
+    before = sum(1 for e in trace.events if e[:2] == ("log", "/can/rx"))
+
+    class Broken:
+        def step(self, *a):
+            raise RuntimeError("a broken step")
+    d.core = Broken()
+    a, b = _frames(codec, 5)
+    _feed(d, now, a, t + 1_000 * US)
+    with pytest.raises(RuntimeError):
+        _feed(d, now, b, t + 1_020 * US)
+    assert d.rx_pending is None
+    d.log.flush()
+    assert sum(1 for e in trace.events if e[:2] == ("log", "/can/rx")) == before + 2

@@ -1,0 +1,176 @@
+"""The spin window (`timing.spin_us`, issue 28; docs/timing.md, "The spin window"): while samples flow, the
+controller polls its socket instead of sleeping around the time the next sample is due, and while a sample's
+second frame is awaited. It changes when a frame is read, never what is done with it.
+
+Deterministic: a bus on simulated time (frames arrive at scripted instants; a wait advances the clock) and a
+clock that moves 100 ns a reading, so a polling loop ends.
+"""
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from mrd.service.config import SCHEMA, migrate_logged_config
+from mrd.service.daemon import ControllerDaemon
+from mrd.wire.codec import Codec
+
+from _fakebus import TraceLog, TraceSink, frames_of_sample, smooth_sample
+
+REPO = Path(__file__).resolve().parents[1]
+US = 1_000
+MS = 1_000_000
+T0 = 1_000_000_000
+
+
+class SimTime:
+    """The one clock of a simulated run: each reading moves it 100 ns (the loop's own work takes time)."""
+
+    def __init__(self) -> None:
+        self.t = T0
+
+    def __call__(self) -> int:
+        self.t += 100
+        return self.t
+
+
+class TimedBus:
+    """Frames that arrive at given instants of `SimTime`. `recv(timeout)` returns the next frame if it arrives
+    within the timeout (the clock moves to its arrival), else None with the clock moved by the timeout.
+    `waits` records every timeout asked for, in ns (0: a poll); `calls` every call."""
+
+    def __init__(self, clock: SimTime, arrivals) -> None:
+        self.clock, self.arrivals = clock, list(arrivals)     # [(t_ns, can.Message)], in time order
+        self.waits: list[int] = []
+        self.calls: list[tuple] = []          # (when, timeout ns, arrival of the frame it returned or None)
+        self.sent: list = []
+
+    def recv(self, timeout=None):
+        ns = int(round(timeout * 1e9))
+        self.waits.append(ns)
+        now = self.clock.t
+        if self.arrivals and self.arrivals[0][0] <= now + ns:
+            t, msg = self.arrivals.pop(0)
+            self.clock.t = max(now, t)
+            msg.timestamp = self.clock.t / 1e9            # wall == monotonic in these runs
+            self.calls.append((now, ns, t))
+            return msg
+        self.clock.t = now + ns
+        self.calls.append((now, ns, None))
+        return None
+
+    def send(self, msg, timeout=None):
+        self.sent.append((self.clock.t, msg.arbitration_id, bytes(msg.data)))
+
+    def shutdown(self):
+        pass
+
+
+def _stream(codec, n, first_gap_us=30):
+    """n samples 1 ms apart, the second frame `first_gap_us` after the first."""
+    out = []
+    for k in range(n):
+        a, b = frames_of_sample(codec, smooth_sample(k))
+        t = T0 + (k + 1) * MS
+        out += [(t, a), (t + first_gap_us * US, b)]
+    return out
+
+
+def _daemon(spin_us, arrivals, log=False):
+    clock = SimTime()
+    codec = Codec()
+    bus = TimedBus(clock, arrivals)
+    trace = TraceLog()
+    cfg = SCHEMA.load(None, [f"timing.spin_us={spin_us}", "log.frames=true"])
+    d = ControllerDaemon(cfg, bus, codec, TraceSink(trace) if log else None, clock=clock, wall=clock)
+    return d, bus, trace
+
+
+def _run(spin_us, n=60, log=True):
+    codec = Codec()
+    arrivals = _stream(codec, n)
+    end = arrivals[-1][0] + 20 * MS          # all read and answered, or 20 ms of silence after the last frame
+    d, bus, trace = _daemon(spin_us, arrivals, log)
+    summary = d.run(lambda: not bus.arrivals and (d.counters.samples >= n or bus.clock.t > end))
+    return d, bus, trace, summary
+
+
+def test_the_default_is_off_and_a_log_without_the_key_replays_with_it_off():
+    assert SCHEMA.load(None, [])["timing.spin_us"] == 0.0
+    assert migrate_logged_config({"timing": {"period_ms": 1.0}})["timing"]["spin_us"] == 0.0
+
+
+def test_off_the_loop_never_polls():
+    d, bus, _, summary = _run(0.0)
+    assert d.counters.samples == 60
+    assert 0 not in bus.waits
+    assert summary["spin_windows"] == 0
+
+
+def test_on_the_loop_sleeps_until_the_window_then_polls_until_the_frame():
+    """The wait for sample k (due at t_k, its predecessor's first frame plus the period) sleeps until
+    t_k - spin, then polls; the first frame is read by a poll, and so is the second (awaited after the first)."""
+    d, bus, _, summary = _run(100.0, n=60)
+    assert d.counters.samples == 60 and summary["spin_windows"] >= 2 * 59
+    for k in range(2, 60):
+        t_k = T0 + (k + 1) * MS
+        i = next(i for i, c in enumerate(bus.calls) if c[2] == t_k)         # the call that read the first frame
+        assert bus.calls[i][1] == 0, (k, bus.calls[i])                      # a poll
+        sleep = next(c for c in reversed(bus.calls[:i]) if c[1] > 0)         # the wait before the polls
+        assert abs(sleep[0] + sleep[1] - (t_k - 100 * US)) <= 1 * US, (k, sleep)
+        j = next(i for i, c in enumerate(bus.calls) if c[2] == t_k + 30 * US)
+        assert bus.calls[j][1] == 0 and all(c[1] == 0 for c in bus.calls[i + 1:j]), k   # the second half: polled
+
+
+def test_the_window_is_where_the_next_sample_is_due():
+    d, bus, _ = _daemon(100.0, [])
+    d.state = d.S.RUNNING
+    d.last_stamp_ns = T0
+    # before the window: it opens 100 us before T0 + 1 ms and closes 100 us after
+    assert d.spin_window(T0 + 500 * US, T0 + 5 * MS) == (T0 + 900 * US, T0 + 1100 * US)
+    # the deadline cuts it; past its end there is none
+    assert d.spin_window(T0 + 500 * US, T0 + 1000 * US) == (T0 + 900 * US, T0 + 1000 * US)
+    assert d.spin_window(T0 + 1100 * US, T0 + 5 * MS) is None
+    # a second frame awaited: from now until spin after the first frame's turn
+    d.half_turn_ns = T0 + 1000 * US
+    assert d.spin_window(T0 + 1020 * US, T0 + 5 * MS) == (T0 + 1020 * US, T0 + 1100 * US)
+    # no sample yet: no window
+    d.half_turn_ns = d.last_stamp_ns = None
+    assert d.spin_window(T0, T0 + 5 * MS) is None
+
+
+def test_a_frame_inside_the_window_is_read_when_it_arrives():
+    """One sample due at T0 + 1 ms arrives 50 us early: the loop is polling by then and reads it at once."""
+    codec = Codec()
+    a, _ = frames_of_sample(codec, smooth_sample(1))
+    d, bus, _ = _daemon(100.0, [(T0 + 950 * US, a)])
+    d.state = d.S.RUNNING
+    d.last_stamp_ns = T0
+    bus.clock.t = T0 + 200 * US
+    msg = d.receive(T0 + 5 * MS)
+    assert msg is a
+    assert bus.clock.t - (T0 + 950 * US) < 2 * US            # read within the poll's granularity
+    sleep, *polls = bus.waits
+    assert abs(sleep - 700 * US) < 2 * US and polls and set(polls) == {0}
+
+
+@pytest.mark.parametrize("spin_us", [50.0, 200.0, 500.0])
+def test_the_commands_and_the_log_are_the_same_with_the_window_on(spin_us):
+    """What is done with each frame does not depend on when it was read: the same commands (ids and bytes) and
+    the same records in the same order, with the window on as off; only the send times move."""
+    _, bus_off, trace_off, s_off = _run(0.0)
+    _, bus_on, trace_on, s_on = _run(spin_us)
+    assert [m[1:] for m in bus_on.sent] == [m[1:] for m in bus_off.sent]
+    assert len([m for m in bus_on.sent if m[1] == Codec().CURRENT_COMMAND_ID]) >= 60
+    topics = lambda tr: [e[1] for e in tr.events if e[0] == "log"]
+    assert topics(trace_on) == topics(trace_off)
+    assert s_on["counters"] == s_off["counters"]
+
+
+def test_a_window_wider_than_half_the_period_is_refused_with_one_line():
+    p = subprocess.run([sys.executable, "-m", "mrd.service", "--print-config", "--set", "timing.spin_us=600"],
+                       capture_output=True, text=True, cwd=REPO, timeout=60)
+    assert p.returncode == 2, p.stderr
+    assert "timing.spin_us" in p.stderr and "half the period" in p.stderr and "Traceback" not in p.stderr
