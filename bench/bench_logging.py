@@ -19,6 +19,8 @@ vcan0), realtime, iso-c, adaptive controller, in this order in one run:
   logging off+plant-python-rx, shm-foxglove+compact+plant-python-rx   the plant on python-can's recv
   shm-foxglove+compact+idle, +nice19   the default with its logger processes under SCHED_IDLE
                  (log.shm_sched=idle) or at niceness 19 instead of 5
+  logging off+spin, shm-foxglove+compact+spin   the controller with a 150 us spin window (timing.spin_us):
+                 it polls its socket around each sample's due time instead of sleeping (its CPU share is printed)
 For each: the plant's round trip p50/p99/p99.9/max and late share, and the ratios the issue sets as
 targets: p99 / echo p99 <= 1.3, late share / max(echo late share, 0.1 %) <= 2, p99 / logging-off
 p99 <= 1.15; then lockstep throughput (bump) with each writer against logging off (target >= 0.8).
@@ -64,6 +66,9 @@ VARIANTS = {
                                       + ["--set-controller", "bus.receive=python"],
     "shm-foxglove+compact+idle": _both("log.backend", "shm-foxglove") + COMPACT + _both("log.shm_sched", "idle"),
     "shm-foxglove+compact+nice19": _both("log.backend", "shm-foxglove") + COMPACT + _both("log.shm_nice", "19"),
+    "logging off+spin": OFF + ["--set-controller", "timing.spin_us=150"],
+    "shm-foxglove+compact+spin": _both("log.backend", "shm-foxglove") + COMPACT
+                                 + ["--set-controller", "timing.spin_us=150"],
 }
 
 

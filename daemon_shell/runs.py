@@ -95,10 +95,13 @@ def open_bus_for(spec: str | None, receive_ids, sink=None):
 
 def full_car_refusals(cfg, logger) -> None:
     """What the full car's daemons do not do yet, said at start-up (docs/fullcar.md, "State of the work"):
-    the compiled receive path refused by name, the log's rotation said not to happen."""
+    the compiled receive path and the spin window refused by name, the log's rotation said not to happen."""
     if cfg["bus.receive"] == "compiled":
         raise cli.UsageError("bus.receive = compiled: the full car reads the bus with python-can's recv (the "
                              "compiled receive path is the quarter car's); use auto or python")
+    if "timing.spin_us" in cfg and cfg["timing.spin_us"]:
+        raise cli.UsageError(f"timing.spin_us = {cfg['timing.spin_us']:g}: the spin window is the quarter car's "
+                             "controller's; the full car's controller sleeps until each frame. Set timing.spin_us = 0")
     if cfg["log.rotate_minutes"]:
         logger.info("the full car's log does not rotate (log.rotate_minutes and SIGHUP are the quarter car's): "
                     "one file for the run")

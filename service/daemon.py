@@ -222,7 +222,7 @@ class ControllerDaemon(StatusReports):
         self.view_every = max(1, round(VIEW_EVERY_S * 1e9 / self.period_ns))
         self.hold_ns = int(round(cfg["timing.housekeeping_hold_us"] * 1e3))
         self.spin_ns = int(round(cfg["timing.spin_us"] * 1e3))
-        self.spins = 0                              # spin windows the loop polled in (the summary's `spins`)
+        self.spins = 0                              # spin windows the loop polled in (the summary's `spin_windows`)
         self.timer_late_ns = int(self.period_ns * TIMER_LATE_PERIODS)
         self.half_turn_ns: int | None = None        # turn time of a sample's first half, while it waits
         self.hold_start_ns: int | None = None       # when the last hold started (at most one per 2 * hold_ns)

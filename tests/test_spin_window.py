@@ -174,3 +174,10 @@ def test_a_window_wider_than_half_the_period_is_refused_with_one_line():
                        capture_output=True, text=True, cwd=REPO, timeout=60)
     assert p.returncode == 2, p.stderr
     assert "timing.spin_us" in p.stderr and "half the period" in p.stderr and "Traceback" not in p.stderr
+
+
+def test_the_full_cars_controller_refuses_the_spin_window_by_name():
+    p = subprocess.run([sys.executable, "-m", "mrd.service", "--vehicle", "full", "--set", "timing.spin_us=100"],
+                       capture_output=True, text=True, cwd=REPO, timeout=60)
+    assert p.returncode == 2, p.stderr[-1500:]
+    assert "timing.spin_us = 100: the spin window is the quarter car's" in p.stderr and "Traceback" not in p.stderr
