@@ -525,23 +525,68 @@ def exported(logs, tmp_path_factory):
     return log, files
 
 
+@pytest.fixture(scope="module")
+def exported_out_of_order(tmp_path_factory):
+    """A log written on purpose with frames logged after later-stamped ones, as the daemon's logs have them
+    at times (a frame that waited in the socket while the loop sent and logged a later one; a lockstep run's
+    log may have none, and then the run log's case below cannot judge the order): received frames of a
+    sample whose records are held until its command is written, one stamped before that command but read
+    after it, and a sent status frame in between."""
+    from mrd.log.writer import McapLog
+    from mrd.logschemas import sent_frame
+    from mrd.tools import export
+    from mrd.wire.codec import Codec
+
+    from _fakebus import frames_of_sample, smooth_sample
+
+    codec = Codec()
+    folder = tmp_path_factory.mktemp("out-of-order")
+    log = McapLog(folder, "controller", on_full="block")
+    t0 = 1_766_000_000_000_000_000
+    order = []                                        # (log time ns, topic, message) in the order written
+    for k in range(20):
+        t = t0 + k * 1_000_000
+        a, b = frames_of_sample(codec, smooth_sample(k))
+        a.timestamp, b.timestamp = t / 1e9, (t + 30_000) / 1e9
+        fid, data = codec.encode_command(0.5, codec.Mode.ADAPTIVE, k % 16)
+        late = can.Message(arbitration_id=0x7E0, data=bytes([k]), is_extended_id=False,
+                           timestamp=(t + 60_000) / 1e9)      # stamped before the status frame, read after it
+        order += [(t + 40_000, "/can/tx", sent_frame(fid, data, t + 40_000)), (t + 40_000, "/can/rx", a),
+                  (t + 40_000, "/can/rx", b), (t + 80_000, "/can/tx", sent_frame(codec.CONTROLLER_STATUS_ID, bytes(8), t + 80_000)),
+                  (t + 90_000, "/can/rx", late)]
+    for when, topic, msg in order:
+        log.write(topic, msg, when)
+    log.close()
+    path = folder / "controller.mcap"
+    out = tmp_path_factory.mktemp("exports-out-of-order")
+    files = {}
+    for ext in (".blf", ".asc", ".log") + ((".mf4",) if _asammdf is not None else ()):
+        files[ext] = out / f"run{ext}"
+        export.export(path, files[ext])
+    return path, files
+
+
 READERS = {".blf": lambda p: can.BLFReader(str(p)),
            ".asc": lambda p: can.ASCReader(str(p), relative_timestamp=False),
            ".log": lambda p: can.CanutilsLogReader(str(p)),
            ".mf4": lambda p: can.MF4Reader(str(p))}
 
 
+@pytest.mark.parametrize("which", ["run", "out-of-order"])
 @pytest.mark.parametrize("ext", sorted(READERS))
-def test_exports_read_back_in_bus_time_order_within_a_microsecond(exported, ext):
+def test_exports_read_back_in_bus_time_order_within_a_microsecond(request, ext, which):
     """python-can's reader of each format: the frames in the order of their bus times (never backwards),
-    each at its MCAP time within 1 us, absolute."""
-    log, files = exported
+    each at its MCAP time within 1 us, absolute. On a lockstep run's log, and on a log written out of bus
+    order on purpose (which always has frames to judge the order by)."""
+    log, files = request.getfixturevalue("exported" if which == "run" else "exported_out_of_order")
     if ext not in files:
         pytest.skip("asammdf not installed: pip install -e '.[mf4]'")
     orig = _mcap_frames(log)
     if not any(b.timestamp < a.timestamp for a, b in zip(orig, orig[1:])):
+        assert which == "run", "the out-of-order log lost its disorder: fix the fixture"
         # which frames land after a later-stamped one depends on the turn a received frame is written in
-        pytest.skip("this run's log has no frame logged after a later-stamped one: nothing to judge the order by")
+        pytest.skip("this run's log has no frame logged after a later-stamped one: nothing to judge the order by "
+                    "(the out-of-order case judges it)")
     want = _bus_order(orig)
     back = [m for m in READERS[ext](files[ext]) if not m.is_error_frame]
     assert len(back) == len(want)
