@@ -75,8 +75,6 @@ class DamperEstimator:
         self.excitation = 0.0
         self.frozen = (True, True, True)
         self._w = (0.0, 0.0, 0.0)     # 1.0 where the direction adapts
-        if not self.cfg.adapt:
-            self.frozen = (True, True, True)
         self._steps = 0
 
     @property
