@@ -323,13 +323,16 @@ class ControllerDaemon(StatusReports):
         return (start, end) if now < end else None
 
     def receive_spinning(self, start: int, end: int, deadline_ns: int):
-        """Sleep until `start`, poll without sleeping until `end`, then sleep until the deadline."""
+        """Sleep until `start`, poll without sleeping until `end`, then sleep until the deadline. A wait that
+        returns early without a frame (our own frame's echo, a receive error) sleeps again until `start`: the
+        window never opens early (it did once, and the loop polled nearly all of every period)."""
         clock = self.clock
         now = clock()
-        if now < start:
+        while now < start:
             msg = self.receive_once(start - now)
             if msg is not None:
                 return msg
+            now = clock()
         self.spins += 1
         while clock() < end:
             msg = self.receive_once(0)

@@ -41,8 +41,9 @@ class TimedBus:
     within the timeout (the clock moves to its arrival), else None with the clock moved by the timeout.
     `waits` records every timeout asked for, in ns (0: a poll); `calls` every call."""
 
-    def __init__(self, clock: SimTime, arrivals) -> None:
+    def __init__(self, clock: SimTime, arrivals, echo_after_ns: int | None = None) -> None:
         self.clock, self.arrivals = clock, list(arrivals)     # [(t_ns, can.Message)], in time order
+        self.echo_after_ns = echo_after_ns                    # each sent frame comes back this much later
         self.waits: list[int] = []
         self.calls: list[tuple] = []          # (when, timeout ns, arrival of the frame it returned or None)
         self.sent: list = []
@@ -63,6 +64,12 @@ class TimedBus:
 
     def send(self, msg, timeout=None):
         self.sent.append((self.clock.t, msg.arbitration_id, bytes(msg.data)))
+        if self.echo_after_ns is not None:                    # a bus that echoes our own frames (udp_multicast)
+            import can
+
+            echo = can.Message(arbitration_id=msg.arbitration_id, data=bytes(msg.data), is_extended_id=False)
+            self.arrivals.append((self.clock.t + self.echo_after_ns, echo))
+            self.arrivals.sort(key=lambda a: a[0])
 
     def shutdown(self):
         pass
@@ -78,21 +85,21 @@ def _stream(codec, n, first_gap_us=30):
     return out
 
 
-def _daemon(spin_us, arrivals, log=False):
+def _daemon(spin_us, arrivals, log=False, echo_after_ns=None):
     clock = SimTime()
     codec = Codec()
-    bus = TimedBus(clock, arrivals)
+    bus = TimedBus(clock, arrivals, echo_after_ns)
     trace = TraceLog()
     cfg = SCHEMA.load(None, [f"timing.spin_us={spin_us}", "log.frames=true"])
     d = ControllerDaemon(cfg, bus, codec, TraceSink(trace) if log else None, clock=clock, wall=clock)
     return d, bus, trace
 
 
-def _run(spin_us, n=60, log=True):
+def _run(spin_us, n=60, log=True, echo_after_ns=None):
     codec = Codec()
     arrivals = _stream(codec, n)
     end = arrivals[-1][0] + 20 * MS          # all read and answered, or 20 ms of silence after the last frame
-    d, bus, trace = _daemon(spin_us, arrivals, log)
+    d, bus, trace = _daemon(spin_us, arrivals, log, echo_after_ns)
     summary = d.run(lambda: not bus.arrivals and (d.counters.samples >= n or bus.clock.t > end))
     return d, bus, trace, summary
 
@@ -122,6 +129,21 @@ def test_on_the_loop_sleeps_until_the_window_then_polls_until_the_frame():
         assert abs(sleep[0] + sleep[1] - (t_k - 100 * US)) <= 1 * US, (k, sleep)
         j = next(i for i, c in enumerate(bus.calls) if c[2] == t_k + 30 * US)
         assert bus.calls[j][1] == 0 and all(c[1] == 0 for c in bus.calls[i + 1:j]), k   # the second half: polled
+
+
+def test_our_own_frames_echo_does_not_open_the_window_early():
+    """On a bus that echoes our own frames (udp_multicast does, 5 us after each send here), the echo ends the
+    wait before the window without a frame: the loop sleeps again, it does not poll the rest of the period
+    (it did: 94 % of a core in the first measurement, and the kernel's real-time throttling then held the
+    controller off for 50 ms a second)."""
+    spin_us = 100.0
+    d, bus, _, _ = _run(spin_us, n=60, echo_after_ns=5 * US)
+    assert d.counters.samples == 60 and d.own.dropped >= 60          # the echoes came and were dropped as ours
+    t_due = [T0 + (k + 1) * MS for k in range(2, 60)]
+    for t_k in t_due:                                                # every poll of the wait for sample k
+        polls = [c for c in bus.calls if c[1] == 0 and t_k - MS + 100 * US < c[0] < t_k]
+        assert polls and min(c[0] for c in polls) >= t_k - spin_us * US - 1 * US, t_k
+    assert len([c for c in bus.calls if c[1] == 0]) < 60 * 3 * spin_us * US / 100, "polled beyond the windows"
 
 
 def test_the_window_is_where_the_next_sample_is_due():
