@@ -6,6 +6,7 @@ processes, the longest gap between WATCHDOG=1 pings, log drops and the load aver
     .venv/bin/python bench/bench_soak.py                      # 60 min, fault bursts, windows of 5 min
     .venv/bin/python bench/bench_soak.py --no-faults          # the same without faults (the late-share target)
     .venv/bin/python bench/bench_soak.py --minutes 10 --no-faults --stress 2   # beside stress-ng --cpu 2
+    .venv/bin/python bench/bench_soak.py --minutes 20 --no-faults --spin-us 150   # with the spin window
     .venv/bin/python bench/bench_soak.py --short              # CI: 3 min, rotation every 30 s, windows of 30 s
     .venv/bin/python bench/bench_soak.py --analyse DIR        # print the table again from a kept run folder
 
@@ -335,6 +336,8 @@ def variant_name(run: dict) -> str:
     name += "-faults" if run["faults"] else "-nofaults"
     if run.get("stress"):
         name += f"-stress{run['stress']}"
+    if run.get("spin_us"):
+        name += f"-spin{run['spin_us']:g}"
     return f"{name}-{run['minutes']:g}min"
 
 
@@ -348,6 +351,8 @@ def main() -> int:
     ap.add_argument("--window-s", type=float, default=None, help="reporting window (default 300, --short 30)")
     ap.add_argument("--no-fifo", action="store_true", help="both loops on the normal scheduler (the old soak)")
     ap.add_argument("--stress", type=int, default=0, metavar="N", help="run `stress-ng --cpu N` beside the soak")
+    ap.add_argument("--spin-us", type=float, default=0.0, metavar="US", help="the controller's spin window "
+                    "(timing.spin_us; default 0, off, as deployed by default)")
     ap.add_argument("--floor-seconds", type=float, default=30.0, help="echo floor before the soak (0: none)")
     ap.add_argument("--dir", default=None, help="run folder (default: a new temporary one, removed unless --keep)")
     ap.add_argument("--keep", action="store_true", help="keep the run folder")
@@ -399,6 +404,8 @@ def main() -> int:
         sets = [f"realtime.sched_fifo={'true' if fifo else 'false'}", f"realtime.priority={FIFO_PRIORITY[name]}"]
         if fifo and ncpu >= 2:
             sets.append(f"realtime.cpu={sorted(os.sched_getaffinity(0))[cpu]}")
+        if name == "controller" and a.spin_us:
+            sets.append(f"timing.spin_us={a.spin_us:g}")
         rt[name] = " ".join(f"--set {s}" for s in sets)
     script = f"""
 {py} -m mrd.service --bus {SPEC} --log-dir {work} --summary-json {work}/controller-summary.json --log-level warning \
@@ -417,6 +424,7 @@ wait
             f"(plant {rt['plant']}; controller {rt['controller']}), rotation every {rotate:g} min, "
             + (f"a fault burst every {every:g} s" if every else "no faults")
             + (f", beside stress-ng --cpu {a.stress}" if a.stress else "")
+            + (f", the controller's spin window {a.spin_us:g} us" if a.spin_us else "")
             + f", windows of {window:g} s; command: bench/bench_soak.py {shlex.join(sys.argv[1:])}")
     print(what + f"; run folder {work}", flush=True)
     t0 = time.time()
@@ -445,7 +453,7 @@ wait
             stress.wait()
     dog.stop = True
     run = {"header": head, "what": what, "t0": t0, "t_end": time.time(), "window_s": window,
-           "minutes": minutes, "faults": bool(every), "fifo": fifo, "stress": a.stress, "rss": rss,
+           "minutes": minutes, "faults": bool(every), "fifo": fifo, "stress": a.stress, "spin_us": a.spin_us, "rss": rss,
            "pings": dog.pings, "loads": loads, "floor": floor, "floor_seconds": a.floor_seconds}
     (work / "soak.json").write_text(json.dumps(run))
     lines = table(run, work)
