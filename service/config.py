@@ -155,22 +155,22 @@ PARAMS = [
           min=0.0, max=3600.0),
 ]
 
-def _hold_within_period(hold_us: float, period_ms: float) -> str | None:
-    # a hold starts at most once per 2 * hold (service/daemon.py start_hold): half a period holds every sample
-    if hold_us > period_ms * 1e3 / 2:
-        return (f"is more than half the period (timing.period_ms = {period_ms:g} ms): a hold starts at most once "
-                f"in twice its length, so the samples would not all get one; set at most {period_ms * 1e3 / 2:g} us "
-                f"(default 250), or 0")
-    return None
+def _at_most_half_period(why: str, advice: str):
+    """A Check function: the value (us) at most half of timing.period_ms; `why` says what breaks beyond."""
+    def check(value_us: float, period_ms: float) -> str | None:
+        if value_us > period_ms * 1e3 / 2:
+            return (f"is more than half the period (timing.period_ms = {period_ms:g} ms): {why}; set at most "
+                    f"{period_ms * 1e3 / 2:g} us{advice}")
+        return None
+    return check
 
 
-def _spin_within_period(spin_us: float, period_ms: float) -> str | None:
-    # the window is twice spin_us around the due time: wider than the period, the loop would never sleep
-    if spin_us > period_ms * 1e3 / 2:
-        return (f"is more than half the period (timing.period_ms = {period_ms:g} ms): the window around each "
-                f"sample's due time would cover the whole period and the loop would never sleep; set at most "
-                f"{period_ms * 1e3 / 2:g} us, or 0 (off)")
-    return None
+# a hold starts at most once per 2 * hold (service/daemon.py start_hold): half a period holds every sample
+_hold_within_period = _at_most_half_period("a hold starts at most once in twice its length, so the samples would "
+                                           "not all get one", " (default 250), or 0")
+# the spin window is twice spin_us around the due time: wider than the period, the loop would never sleep
+_spin_within_period = _at_most_half_period("the window around each sample's due time would cover the whole period "
+                                           "and the loop would never sleep", ", or 0 (off)")
 
 
 # bounds the DBC sets (checked at load, exit 2): currents the wire carries, the status cycle, timeouts

@@ -517,12 +517,16 @@ def exported(logs, tmp_path_factory):
     from mrd.tools import export
 
     log = logs[("shm-foxglove", "compact")][0]
-    out = tmp_path_factory.mktemp("exports")
+    return log, _export_all(export, log, tmp_path_factory.mktemp("exports"))
+
+
+def _export_all(export, log, out) -> dict:
+    """{extension: file} of `log` exported to every format this machine can write."""
     files = {}
     for ext in (".blf", ".asc", ".log") + ((".mf4",) if _asammdf is not None else ()):
         files[ext] = out / f"run{ext}"
         export.export(log, files[ext])
-    return log, files
+    return files
 
 
 @pytest.fixture(scope="module")
@@ -558,12 +562,7 @@ def exported_out_of_order(tmp_path_factory):
         log.write(topic, msg, when)
     log.close()
     path = folder / "controller.mcap"
-    out = tmp_path_factory.mktemp("exports-out-of-order")
-    files = {}
-    for ext in (".blf", ".asc", ".log") + ((".mf4",) if _asammdf is not None else ()):
-        files[ext] = out / f"run{ext}"
-        export.export(path, files[ext])
-    return path, files
+    return path, _export_all(export, path, tmp_path_factory.mktemp("exports-out-of-order"))
 
 
 READERS = {".blf": lambda p: can.BLFReader(str(p)),
