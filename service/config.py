@@ -125,12 +125,14 @@ PARAMS = [
           "timer, fallback and status frames, sd_notify, GC) waits up to this long for its second frame, since the "
           "command waits for that frame too (docs/timing.md); at most half the period (a hold starts at most once in "
           "twice its length). 0: housekeeping in every loop turn (the behaviour of logs from before this key)", min=0.0, max=100000.0),
-    Param("timing.spin_us", float, 0.0, "us", "spin window: while samples flow, poll the socket instead of "
-          "sleeping from this long before the next sample is due (the last sample's first frame plus the period) "
-          "until this long after, and for up to this long while a sample's second frame is awaited. It cuts the "
-          "wake-up of an idle core from the round trip at the cost of a busy CPU for up to three times this in "
-          "every period (docs/timing.md, \"The spin window\"): for a core of its own (realtime.cpu, isolated); "
-          "0: off, the default, for cores that are shared", min=0.0, max=100000.0),
+    Param("timing.spin_us", float, 0.0, "us", "spin window: while samples flow, poll the socket (a zero "
+          "timeout) instead of sleeping from this long before the next sample is due (the last sample's first "
+          "frame plus the period) until this long after, and, while housekeeping waits for a sample's second "
+          "frame (timing.housekeeping_hold_us > 0), until this long after the first. It cuts the wake-up of an "
+          "idle core from the round trip at the cost of a busy core for about this long, plus until the second "
+          "frame, in every period (150 us: about 12 % of a core; docs/timing.md, \"The second half's path, and "
+          "the spin window\"): for a core of its own (realtime.cpu, isolated); at most half the period; 0: off, "
+          "the default, for cores that are shared", min=0.0, max=100000.0),
     Param("safety.sample_timeout_ms", float, 5.0, "ms", "no valid sample for this long: safe state", min=1.0, max=10000.0),
     Param("safety.max_sample_age_ms", float, 0.0, "ms", "a sample whose first frame reached the interface longer "
           "ago than this when it is complete is stale: rejected and counted, no step. 0: no check. About 3 periods "
@@ -168,9 +170,10 @@ def _at_most_half_period(why: str, advice: str):
 # a hold starts at most once per 2 * hold (service/daemon.py start_hold): half a period holds every sample
 _hold_within_period = _at_most_half_period("a hold starts at most once in twice its length, so the samples would "
                                            "not all get one", " (default 250), or 0")
-# the spin window is twice spin_us around the due time: wider than the period, the loop would never sleep
-_spin_within_period = _at_most_half_period("the window around each sample's due time would cover the whole period "
-                                           "and the loop would never sleep", ", or 0 (off)")
+# the spin window is twice spin_us around the due time: longer than the period, the loop would hardly sleep
+_spin_within_period = _at_most_half_period("the window around each sample's due time (twice this long) would be "
+                                           "longer than the period, and the loop would poll its core nearly all "
+                                           "the time", ", or 0 (off)")
 
 
 # bounds the DBC sets (checked at load, exit 2): currents the wire carries, the status cycle, timeouts

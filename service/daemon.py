@@ -222,7 +222,7 @@ class ControllerDaemon(StatusReports):
         self.view_every = max(1, round(VIEW_EVERY_S * 1e9 / self.period_ns))
         self.hold_ns = int(round(cfg["timing.housekeeping_hold_us"] * 1e3))
         self.spin_ns = int(round(cfg["timing.spin_us"] * 1e3))
-        self.spins = 0                              # spin windows the loop polled in (the summary's `spin_windows`)
+        self.spins = 0                              # waits that polled in a spin window (the summary's `spin_windows`)
         self.timer_late_ns = int(self.period_ns * TIMER_LATE_PERIODS)
         self.half_turn_ns: int | None = None        # turn time of a sample's first half, while it waits
         self.hold_start_ns: int | None = None       # when the last hold started (at most one per 2 * hold_ns)
@@ -309,8 +309,8 @@ class ControllerDaemon(StatusReports):
     def spin_window(self, now: int, deadline_ns: int):
         """(start, end) of the spin window the wait from `now` meets, or None: from spin_ns before the next
         sample is due (the last sample's first frame plus the period) to spin_ns after it; while a sample's
-        second frame is awaited (a hold is on), from now to spin_ns after the first frame's turn. Never past
-        `deadline_ns`."""
+        second frame is awaited (a hold is on: with timing.housekeeping_hold_us = 0 there is none), from now to
+        spin_ns after the first frame's turn. Never past `deadline_ns`: None when it ends first."""
         spin = self.spin_ns
         if self.half_turn_ns is not None:
             start, end = now, self.half_turn_ns + spin
@@ -320,24 +320,29 @@ class ControllerDaemon(StatusReports):
         else:
             return None
         end = min(end, deadline_ns)
-        return (start, end) if now < end else None
+        return (start, end) if now < end and start < end else None
 
     def receive_spinning(self, start: int, end: int, deadline_ns: int):
         """Sleep until `start`, poll without sleeping until `end`, then sleep until the deadline. A wait that
-        returns early without a frame (our own frame's echo, a receive error) sleeps again until `start`: the
-        window never opens early (it did once, and the loop polled nearly all of every period)."""
+        returns early without a frame (our own frame's echo) sleeps again until `start`: the window never opens
+        early (it did once, and the loop polled nearly all of every period). A receive error ends the turn
+        (the loop's back-off applies, not the polling)."""
         clock = self.clock
+        errors = self.counters.recv_errors
         now = clock()
         while now < start:
             msg = self.receive_once(start - now)
-            if msg is not None:
+            if msg is not None or self.counters.recv_errors != errors:
                 return msg
             now = clock()
-        self.spins += 1
+        if clock() < end:
+            self.spins += 1
         while clock() < end:
             msg = self.receive_once(0)
             if msg is not None:
                 return msg
+            if self.counters.recv_errors != errors:     # a failing socket is not polled: it backs off as before
+                return None
         return self.receive_once(deadline_ns - clock())
 
     def receive_once(self, left: int):
@@ -376,9 +381,13 @@ class ControllerDaemon(StatusReports):
             self.rx_pending = msg
             try:
                 self.sample_half(r, t_rx_ns)
-            finally:                                  # whatever happened, the frame's record is not lost
-                if self.rx_pending is not None:
-                    self.received()
+            except BaseException:                     # whatever happened, the frame's record is not lost,
+                if self.rx_pending is not None:       # and the error reported is the one that happened
+                    try:
+                        self.received()
+                    except Exception:  # noqa: BLE001 - the log's own error is counted by the log
+                        pass
+                raise
             return
         clock, ph = self.clock, self.phases
         ts = getattr(msg, "timestamp", None)          # a bus plug-in's odd message object must not end the daemon
@@ -502,8 +511,6 @@ class ControllerDaemon(StatusReports):
         t2 = clock()
         send_frame(self.bus, fid, data, self.tx, own=self.own)
         t_sent = clock()
-        if self.rx_pending is not None:
-            self.received(t_dec)
         ph = self.phases
         ph.add(P_STEP, t1 - t0)
         ph.add(P_ENCODE, t2 - t1)
@@ -532,6 +539,8 @@ class ControllerDaemon(StatusReports):
             self.window_faults |= self.F.LOW_EXCITATION
         self.last_counter = s.counter
         self.last_result = r
+        if self.rx_pending is not None:      # after the accounting: a log error here leaves the command counted
+            self.received(t_dec)
         if self.log is not None:
             wall = t_sent + self.log_offset_ns
             w = self.log.write

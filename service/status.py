@@ -161,7 +161,7 @@ class StatusReports:
                 "phases_us": self.phases.summary(),
                 "rx_stamps": {"interface": self.rx_clock.used, "fallback_recv_return": self.rx_clock.fallbacks},
                 "receive_path": self.rx_note,
-                "spin_windows": self.spins,      # timing.spin_us: the spin windows the loop polled in (0: off)
+                "spin_windows": self.spins,      # timing.spin_us: the waits that polled (0: off)
                 "counters": self.counter_dict(), "tx_last_error": self.tx.last_error,
                 "log_rotation_open_us": list(self.rotator.open_us) if self.rotator is not None else [],
                 "rejections": self.rejection_counts(), "phase_errors": dict(self.phase_errors),

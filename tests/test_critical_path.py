@@ -353,3 +353,23 @@ def test_the_second_frames_record_is_kept_when_its_step_raises():
     assert d.rx_pending is None
     d.log.flush()
     assert sum(1 for e in trace.events if e[:2] == ("log", "/can/rx")) == before + 2
+
+
+def test_a_stale_samples_frames_are_held_before_its_event():
+    """A sample rejected as stale: both frames' /can/rx records come before its `stale` event, as they did
+    when the record was held before the checks (the whole-daemon replay rebuilds turns from this order)."""
+    trace = _Trace()
+    now = [1_000_000_000]
+    codec = Codec()
+    cfg = SCHEMA.load(None, ["safety.max_sample_age_ms=1.0"])
+    d = ControllerDaemon(cfg, _Bus(trace), codec, _Sink(trace), clock=lambda: now[0], wall=lambda: now[0])
+    t = _warm_up(d, codec, now)
+    d.log.flush()
+    n0 = len(trace.events)
+    a, b = _frames(codec, 5)
+    _feed(d, now, a, t + 1_000 * US)
+    _feed(d, now, b, t + 3_000 * US)                # 2 ms after its first half: stale
+    assert d.counters.stale_samples == 1
+    d.log.flush()
+    topics = [e[1] for e in trace.events[n0:] if e[0] == "log"]
+    assert topics[:3] == ["/can/rx", "/can/rx", "/events"], topics

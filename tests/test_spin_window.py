@@ -180,8 +180,9 @@ def test_a_frame_inside_the_window_is_read_when_it_arrives():
 
 @pytest.mark.parametrize("spin_us", [50.0, 200.0, 500.0])
 def test_the_commands_and_the_log_are_the_same_with_the_window_on(spin_us):
-    """What is done with each frame does not depend on when it was read: the same commands (ids and bytes) and
-    the same records in the same order, with the window on as off; only the send times move."""
+    """What is done with each frame does not depend on when it was read: the same commands (ids and bytes),
+    the same record topics in the same order and the same counters, with the window on as off; only the
+    send times (and with them the records' timing fields) move."""
     _, bus_off, trace_off, s_off = _run(0.0)
     _, bus_on, trace_on, s_on = _run(spin_us)
     assert [m[1:] for m in bus_on.sent] == [m[1:] for m in bus_off.sent]
@@ -203,3 +204,80 @@ def test_the_full_cars_controller_refuses_the_spin_window_by_name():
                        capture_output=True, text=True, cwd=REPO, timeout=60)
     assert p.returncode == 2, p.stderr[-1500:]
     assert "timing.spin_us = 100: the spin window is the quarter car's" in p.stderr and "Traceback" not in p.stderr
+
+
+class FailingBus(TimedBus):
+    """A TimedBus whose receive fails at once (EIO), for good."""
+
+    def recv(self, timeout=None):
+        self.calls.append((self.clock.t, int(round(timeout * 1e9)), "error"))
+        raise OSError(5, "Input/output error")
+
+
+@pytest.mark.parametrize("now_us", [500, 950])         # before the window opens, and inside it
+def test_a_receive_error_in_the_window_ends_the_wait(now_us):
+    """A failing socket is not polled for the rest of the window: the first error ends the wait, as it does
+    without the window, so the loop's own back-off (after 100 errors in a row, or a bus gone) applies."""
+    d, _, _ = _daemon(100.0, [])
+    bus = d.rx = FailingBus(d.clock, [])
+    d.state = d.S.RUNNING
+    d.last_stamp_ns = T0
+    bus.clock.t = T0 + now_us * US
+    assert d.receive(T0 + 5 * MS) is None
+    assert len(bus.calls) == 1 and d.counters.recv_errors == 1
+
+
+def test_a_deadline_before_the_window_is_kept():
+    """The wait never passes its deadline: a deadline before the window opens is a plain sleep until it."""
+    d, bus, _ = _daemon(100.0, [])
+    d.state = d.S.RUNNING
+    d.last_stamp_ns = T0
+    assert d.spin_window(T0 + 500 * US, T0 + 800 * US) is None
+    bus.clock.t = T0 + 400 * US
+    assert d.receive(T0 + 800 * US) is None
+    assert bus.clock.t <= T0 + 801 * US and d.spins == 0
+
+
+class LateWakeBus(TimedBus):
+    """A TimedBus whose sleeps end 300 us late (a late wake-up), with nothing to read."""
+
+    def recv(self, timeout=None):
+        ns = int(round(timeout * 1e9))
+        self.waits.append(ns)
+        self.calls.append((self.clock.t, ns, None))
+        self.clock.t += ns + (300 * US if ns else 0)
+        return None
+
+
+def test_the_summary_counts_only_waits_that_polled():
+    """`spin_windows` counts the waits that polled: a sleep that woke up past the window's end polls
+    nothing and is not counted."""
+    d, _, _ = _daemon(100.0, [])
+    bus = d.rx = LateWakeBus(d.clock, [])
+    d.state = d.S.RUNNING
+    d.last_stamp_ns = T0
+    bus.clock.t = T0 + 500 * US                   # sleeps until 900 us, wakes at 1200: past the window
+    d.receive(T0 + 2 * MS)
+    assert d.spins == 0 and 0 not in bus.waits
+    bus.clock.t = T0 + 950 * US                   # inside the window: polls until its end
+    d.receive(T0 + 2 * MS)
+    assert d.spins == 1 and 0 in bus.waits
+
+
+def test_a_late_samples_second_frame_is_polled_for():
+    """A sample 300 us late misses its due window (the loop sleeps again); once its first frame is read, the
+    loop polls for the second one (the half window), which arrives 30 us later."""
+    codec = Codec()
+    arrivals = []
+    for k in range(20):
+        a, b = frames_of_sample(codec, smooth_sample(k))
+        t = T0 + (k + 1) * MS + (300 * US if k % 2 else 0)
+        arrivals += [(t, a), (t + 30 * US, b)]
+    d, bus, _ = _daemon(100.0, arrivals)
+    d.run(lambda: not bus.arrivals and d.counters.samples >= 20)
+    for k in range(3, 20, 2):
+        t_first = T0 + (k + 1) * MS + 300 * US
+        i = next(i for i, c in enumerate(bus.calls) if c[2] == t_first)
+        assert bus.calls[i][1] > 0, k                                        # the late first frame: a sleep
+        j = next(i for i, c in enumerate(bus.calls) if c[2] == t_first + 30 * US)
+        assert bus.calls[j][1] == 0, (k, bus.calls[j])                       # its second frame: a poll

@@ -381,8 +381,10 @@ def daemon_replay(path: str | Path, overrides: Iterable[str] = (),
     expected = summary_message_count(path, RX) if progress is not None else None
     clock = _Clock(start if start is not None else 0)
     bus, sink = _Bus(), _CaptureLog()
-    d = ControllerDaemon(cfg.with_overrides(["log.rotate_minutes=0", "bus.receive=python"]), bus, replayed.codec,
-                         log_sink=sink, clock=clock, wall=clock, bus_name="replay")
+    # timing.spin_us=0: the spin window changes only when a frame is read, and its polls wait for a clock that
+    # the replay holds still inside a call (a logged window made the --receive path loop for ever)
+    d = ControllerDaemon(cfg.with_overrides(["log.rotate_minutes=0", "bus.receive=python", "timing.spin_us=0"]),
+                         bus, replayed.codec, log_sink=sink, clock=clock, wall=clock, bus_name="replay")
     d.log_frames = True
     wire = None
     if receive is not None:
