@@ -382,16 +382,14 @@ class ControllerDaemon(StatusReports):
             try:
                 self.sample_half(r, t_rx_ns)
             except BaseException:                     # whatever happened, the frame's record is not lost,
-                if self.rx_pending is not None:       # and the error reported is the one that happened
-                    try:
-                        self.received()
-                    except Exception:  # noqa: BLE001 - the log's own error is counted by the log
-                        pass
+                try:                                  # and the error reported is the one that happened
+                    self.received()
+                except Exception:  # noqa: BLE001 - the log's own error is counted by the log
+                    pass
                 raise
             return
         clock, ph = self.clock, self.phases
-        ts = getattr(msg, "timestamp", None)          # a bus plug-in's odd message object must not end the daemon
-        t_if = self.rx_clock.to_mono(ts, t_rx_ns) if type(ts) is float else t_rx_ns
+        t_if = self.interface_time(msg, t_rx_ns)
         ph.add(P_RECEIVE, t_rx_ns - t_if)
         if r is None:                                 # first frame of a sample, waiting for its partner
             self.first_rx_ns = t_if
@@ -411,6 +409,12 @@ class ControllerDaemon(StatusReports):
         if r.reason != "malformed":
             self.log_rx(msg, not incomplete)
 
+    def interface_time(self, msg, t_rx_ns: int) -> int:
+        """The frame's interface stamp on the loop's monotonic clock (`RxClock`), or `t_rx_ns` (when recv()
+        returned) for a frame without a float stamp: a bus plug-in's odd message object must not end the daemon."""
+        ts = getattr(msg, "timestamp", None)
+        return self.rx_clock.to_mono(ts, t_rx_ns) if type(ts) is float else t_rx_ns
+
     def received(self, t_dec_ns: int | None = None) -> None:
         """The bookkeeping of the frame that completed a sample (`rx_pending`, set by `on_frame`), which its
         command does not wait for: its receive and decode phase figures (decode up to `t_dec_ns`, default
@@ -421,8 +425,7 @@ class ControllerDaemon(StatusReports):
         t_rx_ns = self.turn_ns
         if t_dec_ns is None:
             t_dec_ns = self.clock()
-        ts = getattr(msg, "timestamp", None)
-        t_if = self.rx_clock.to_mono(ts, t_rx_ns) if type(ts) is float else t_rx_ns
+        t_if = self.interface_time(msg, t_rx_ns)
         ph = self.phases
         ph.add(P_RECEIVE, t_rx_ns - t_if)
         ph.add(P_DECODE, t_dec_ns - t_rx_ns)
@@ -539,8 +542,7 @@ class ControllerDaemon(StatusReports):
             self.window_faults |= self.F.LOW_EXCITATION
         self.last_counter = s.counter
         self.last_result = r
-        if self.rx_pending is not None:      # after the accounting: a log error here leaves the command counted
-            self.received(t_dec)
+        self.received(t_dec)                 # after the accounting: a log error here leaves the command counted
         if self.log is not None:
             wall = t_sent + self.log_offset_ns
             w = self.log.write
